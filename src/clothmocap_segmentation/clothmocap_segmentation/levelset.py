@@ -1,0 +1,1045 @@
+"""Level-set silhouette extraction with a shape prior (paper section 2.1 and section 4).
+
+A level-set function ``Phi`` splits the image domain ``Omega`` into the person ``Omega_1``
+(``Phi > 0``) and the background ``Omega_2`` (``Phi < 0``). The contour is the zero level.
+This module minimises the coupled energy of the paper::
+
+    E(Phi, p1, p2) = - int_Omega [ H(Phi) log p1 + (1 - H(Phi)) log p2 - nu |grad H(Phi)| ] dx
+                     + lambda int_Omega (Phi - Phi0)^2 dx
+
+with ``H`` a regularised Heaviside (the error function), ``p1``/``p2`` the colour densities of
+the two regions, ``nu`` the boundary smoothness weight and ``Phi0`` the signed distance function
+of the model silhouette the tracker projects at its current estimate. Gradient descent on
+``Phi`` gives the evolution equation implemented by :func:`evolve_step`::
+
+    dPhi/dt = H'(Phi) [ log p1 - log p2 + nu div(grad Phi / |grad Phi|) ] + 2 lambda (Phi0 - Phi)
+
+``p1`` and ``p2`` are re-estimated from the current partition in expectation-maximisation
+fashion as Gaussian-smoothed colour histograms (:func:`region_histogram`). Because the cameras
+are static, the background density ``p2`` is enriched with a per-pixel Gaussian background model
+learnt from the sequence itself (:class:`BackgroundModel`)::
+
+    p2(x) = w(x) N(I(x); g mu(x), sigma(x)^2) + (1 - w(x)) h2(I(x))
+
+where ``h2`` is the smoothed histogram of the background in a band around the contour (a local
+region density), ``g`` a per-frame exposure gain and ``w(x)`` the background weight where the
+model is known (0 elsewhere). ``Phi`` is kept a signed distance function by periodic
+re-initialisation and only a narrow band around the contour (and the prior's contour) is evolved.
+
+The module is pure numpy/OpenCV/scipy and has no ROS dependency.
+"""
+
+from dataclasses import dataclass, field, fields
+import math
+import time
+
+import cv2
+import numpy as np
+from scipy.ndimage import gaussian_filter
+from scipy.special import erf
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a pinned dependency; numpy path still works
+    numba = None
+
+#: Density of the uniform distribution over the RGB cube [0, 256)^3, per unit colour volume.
+UNIFORM_DENSITY = 1.0 / 256.0 ** 3
+
+
+@dataclass
+class LevelSetParams:
+    """Parameters of the level-set segmentation; distances are in working-resolution pixels.
+
+    Attributes
+    ----------
+    scale : float
+        Working resolution relative to the input image (0.5 = half resolution).
+    iterations : int
+        Evolution steps per warm-started frame.
+    first_iterations : int
+        Evolution steps after a cold start (first frame, lost track).
+    nu : float
+        Boundary smoothness weight ``nu`` of the term ``nu |grad H(Phi)|``.
+    prior_lambda : float
+        Shape prior weight ``lambda`` of the term ``lambda (Phi - Phi0)^2``. Where the data term
+        is saturated the contour can leave the prior's by ``H'(0) llr_clip / (2 lambda)``.
+    prior_reach : float
+        ``Phi0`` is clipped to ``+- prior_reach * band``: the pull of the prior is bounded, and
+        pixels farther than that outside the prior update the background model.
+    bins : int
+        Histogram bins per colour channel (``bins**3`` cells).
+    hist_sigma : float
+        Standard deviation of the Gaussian kernel ``K_sigma`` smoothing the histograms, in bins.
+    epsilon : float
+        Width of the regularised Heaviside ``H(s) = (1 + erf(s / (sqrt(2) epsilon))) / 2``.
+    band : float
+        Half width of the narrow band (``|Phi| < band``) that is evolved.
+    time_step : float
+        Explicit Euler step of the evolution.
+    llr_clip : float
+        Clip of the data term ``log p1 - log p2``, bounding the front speed.
+    em_every : int
+        Re-estimate ``p1`` and ``p2`` every this many evolution steps (EM alternation).
+    reinit_every : int
+        Re-initialise ``Phi`` to a signed distance function every this many steps.
+    hist_blend : float
+        Weight of the new histogram when blending with the previous frame's (1 = no memory).
+    uniform_floor : float
+        Mixing weight of the uniform density in ``p1`` and ``p2`` (outlier floor).
+    background_weight : float
+        Weight ``w`` of the per-pixel background model in ``p2`` where the model is known.
+    background_sigma_min : float
+        Lower bound of the per-pixel background standard deviation, in intensity levels.
+    background_rate : float
+        Learning rate of the selective running update of the background model.
+    background_margin : float
+        Only pixels with ``Phi < -background_margin`` update the background model.
+    change_threshold : float
+        Squared Mahalanobis distance (3 dof) above which a pixel differs from the background,
+        used for the automatic cold start and fault detection.
+    init_rect : tuple of 4 float
+        Cold-start rectangle ``(x0, y0, x1, y1)`` as fractions of the image when neither a prior
+        nor a background model is available (the paper's initialisation).
+    min_area : float
+        Smallest silhouette (fraction of the image area) kept by the cold start; a result
+        smaller than this is treated as a lost track.
+    max_area : float
+        Largest plausible silhouette (fraction of the image area); larger means a lost track.
+    fault_fraction : float
+        If more than this fraction of the known background differs from the model, the frame is
+        treated as faulted: it is segmented but neither the background model nor the warm-start
+        state is updated from it.
+    track_reach : float
+        Largest motion of the contour between frames considered by the warm start.
+    data_init : bool
+        Warm start from the pixel-wise decision of the data term (with the previous frame's
+        densities) within ``track_reach`` of the previous contour instead of the previous
+        contour itself; falls back to the previous contour if that decision is implausible.
+    background_online : bool
+        Learn the background model online from pixels labelled background even if it was not
+        learnt beforehand (:meth:`Segmenter.learn_background`).
+    background_every : int
+        Update the background model every this many frames (rate scaled accordingly).
+    shadow_min : float
+        Darkening factors in ``[shadow_min, 1]`` of the background colour (same chromaticity)
+        are explained by the background model (cast and contact shadows); 1 disables this.
+    """
+
+    scale: float = 0.5
+    iterations: int = 16
+    first_iterations: int = 60
+    nu: float = 0.5
+    prior_lambda: float = 0.04
+    prior_reach: float = 4.0
+    bins: int = 16
+    hist_sigma: float = 1.0
+    epsilon: float = 1.0
+    band: float = 6.0
+    time_step: float = 1.0
+    llr_clip: float = 2.0
+    em_every: int = 4
+    reinit_every: int = 4
+    hist_blend: float = 0.5
+    uniform_floor: float = 0.02
+    background_weight: float = 0.9
+    background_sigma_min: float = 3.0
+    background_rate: float = 0.05
+    background_margin: float = 3.0
+    change_threshold: float = 25.0
+    init_rect: tuple = field(default=(0.3, 0.15, 0.7, 0.95))
+    min_area: float = 0.002
+    max_area: float = 0.6
+    fault_fraction: float = 0.5
+    track_reach: float = 12.0
+    data_init: bool = True
+    background_online: bool = True
+    background_every: int = 2
+    shadow_min: float = 1.0
+
+    _RANGES = {
+        'scale': (0.1, 1.0), 'iterations': (0, 1000), 'first_iterations': (0, 5000),
+        'nu': (0.0, 2.0), 'prior_lambda': (0.0, 0.5), 'prior_reach': (1.0, 20.0),
+        'bins': (2, 64),
+        'hist_sigma': (0.0, 8.0), 'epsilon': (0.25, 8.0), 'band': (2.0, 64.0),
+        'time_step': (0.01, 1.0), 'llr_clip': (0.1, 50.0), 'em_every': (1, 1000),
+        'reinit_every': (1, 1000), 'hist_blend': (0.0, 1.0), 'uniform_floor': (1e-6, 0.5),
+        'background_weight': (0.0, 1.0), 'background_sigma_min': (0.1, 64.0),
+        'background_rate': (0.0, 1.0), 'background_margin': (0.0, 64.0),
+        'change_threshold': (0.1, 1000.0), 'min_area': (0.0, 0.5), 'max_area': (0.01, 1.0),
+        'fault_fraction': (0.0, 1.0), 'track_reach': (1.0, 200.0), 'background_every': (1, 100),
+        'shadow_min': (0.0, 1.0),
+    }
+
+    def __post_init__(self):
+        """Validate every field, raising ValueError that names the offending field."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == 'init_rect':
+                rect = tuple(float(v) for v in value)
+                if len(rect) != 4 or not (0.0 <= rect[0] < rect[2] <= 1.0
+                                          and 0.0 <= rect[1] < rect[3] <= 1.0):
+                    raise ValueError(
+                        f'LevelSetParams.init_rect: need 0 <= x0 < x1 <= 1, 0 <= y0 < y1 <= 1, '
+                        f'got {value!r}')
+                self.init_rect = rect
+                continue
+            if isinstance(f.default, bool):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise ValueError(f'LevelSetParams.{f.name}: need a bool, got {value!r}')
+                setattr(self, f.name, bool(value))
+                continue
+            lo, hi = self._RANGES[f.name]
+            if isinstance(f.default, int) and not isinstance(f.default, bool):
+                if isinstance(value, bool) or int(value) != value:
+                    raise ValueError(f'LevelSetParams.{f.name}: need an integer, got {value!r}')
+                value = int(value)
+            else:
+                value = float(value)
+            if not math.isfinite(value) or not lo <= value <= hi:
+                raise ValueError(
+                    f'LevelSetParams.{f.name}: need a value in [{lo}, {hi}], got {value!r}')
+            setattr(self, f.name, value)
+        if self.min_area >= self.max_area:
+            raise ValueError('LevelSetParams.min_area: must be smaller than max_area')
+
+
+# ---------------------------------------------------------------------------------------------
+# Pure building blocks
+# ---------------------------------------------------------------------------------------------
+
+def validate_image(image, width, height):
+    """Check an input image and return it as contiguous RGB.
+
+    Parameters
+    ----------
+    image : (height, width, 3) uint8 RGB or (height, width) uint8 mono
+        Float images are accepted if finite and within [0, 255].
+    width, height : int
+        Expected size.
+
+    Returns
+    -------
+    rgb : (height, width, 3) uint8
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, size, dtype or non-finite / out-of-range values.
+    """
+    arr = np.asarray(image)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if arr.ndim not in (2, 3) or (arr.ndim == 3 and arr.shape[2] != 3):
+        raise ValueError(f'image: need shape ({height}, {width}, 3) or ({height}, {width}), '
+                         f'got {arr.shape}')
+    if arr.shape[0] != height or arr.shape[1] != width:
+        raise ValueError(f'image: need size {width}x{height}, got {arr.shape[1]}x{arr.shape[0]}')
+    if arr.dtype != np.uint8:
+        if arr.dtype.kind not in 'fiu':
+            raise ValueError(f'image: unsupported dtype {arr.dtype}')
+        if arr.dtype.kind == 'f' and not np.isfinite(arr).all():
+            raise ValueError('image: contains non-finite values (NaN or Inf)')
+        if arr.size and (arr.min() < 0 or arr.max() > 255):
+            raise ValueError(f'image: values must lie in [0, 255], got '
+                             f'[{arr.min()}, {arr.max()}] ({arr.dtype})')
+        arr = np.rint(arr).astype(np.uint8)
+    if arr.ndim == 2:
+        arr = cv2.cvtColor(np.ascontiguousarray(arr), cv2.COLOR_GRAY2RGB)
+    return np.ascontiguousarray(arr)
+
+
+def validate_mask(mask, width, height, name='prior_mask'):
+    """Check a binary mask and return it as a bool array.
+
+    Parameters
+    ----------
+    mask : (height, width) uint8 or bool
+        Non-zero = person.
+
+    Returns
+    -------
+    mask : (height, width) bool
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape or dtype or non-finite values.
+    """
+    arr = np.asarray(mask)
+    if arr.shape != (height, width):
+        raise ValueError(f'{name}: need shape ({height}, {width}), got {arr.shape}')
+    if arr.dtype.kind == 'f' and not np.isfinite(arr).all():
+        raise ValueError(f'{name}: contains non-finite values')
+    if arr.dtype.kind not in 'biuf':
+        raise ValueError(f'{name}: unsupported dtype {arr.dtype}')
+    return arr > 0
+
+
+def signed_distance(mask):
+    """Return the signed distance function of a region (the re-initialisation of ``Phi``).
+
+    Parameters
+    ----------
+    mask : (h, w) bool or uint8
+        The region ``Omega_1`` (non-zero).
+
+    Returns
+    -------
+    phi : (h, w) float32
+        Euclidean distance to the region boundary, positive inside, negative outside; the zero
+        level lies half a pixel outside the boundary pixels. A region without a boundary (empty
+        or full) gives ``-/+ (h + w)`` everywhere.
+    """
+    inside = (np.asarray(mask) > 0).astype(np.uint8)
+    big = float(inside.shape[0] + inside.shape[1])
+    n = int(np.count_nonzero(inside))
+    if n == 0:
+        return np.full(inside.shape, -big, np.float32)
+    if n == inside.size:
+        return np.full(inside.shape, big, np.float32)
+    d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_5)
+    d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_5)
+    return np.where(inside > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+
+
+def reinitialize(phi, band):
+    """Re-initialise ``Phi`` to a signed distance function, keeping the sub-pixel zero level.
+
+    Pixels next to the zero level get ``Phi / |grad Phi|`` (their distance to the linearly
+    interpolated interface); the others get the distance transform of the sign of ``Phi``.
+
+    Parameters
+    ----------
+    phi : (h, w) float32
+    band : float
+        Result clipped to ``[-band, band]``.
+
+    Returns
+    -------
+    phi : (h, w) float32
+    """
+    sdf = signed_distance(phi > 0)
+    p = cv2.copyMakeBorder(phi, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
+    gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
+    gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
+    grad = np.sqrt(gx * gx + gy * gy)
+    near = (np.abs(sdf) < 1.0) & (grad > 0.25)
+    local = phi / np.maximum(grad, 0.25)
+    out = np.where(near, np.clip(local, -1.0, 1.0), sdf)
+    return np.clip(out, -band, band).astype(np.float32)
+
+
+def heaviside(phi, epsilon):
+    """Return the regularised Heaviside ``H(Phi) = (1 + erf(Phi / (sqrt(2) epsilon))) / 2``.
+
+    Parameters
+    ----------
+    phi : (...) float32
+    epsilon : float
+
+    Returns
+    -------
+    h : (...) float32 in [0, 1]
+    """
+    return (0.5 * (1.0 + erf(phi * np.float32(1.0 / (math.sqrt(2.0) * epsilon))))).astype(
+        np.float32)
+
+
+def heaviside_derivative(phi, epsilon):
+    """Return ``H'(Phi)``, the Gaussian ``exp(-Phi^2 / (2 epsilon^2)) / (sqrt(2 pi) epsilon)``.
+
+    Parameters
+    ----------
+    phi : (...) float32
+    epsilon : float
+
+    Returns
+    -------
+    dh : (...) float32
+    """
+    return (np.exp(phi * phi * np.float32(-0.5 / epsilon ** 2))
+            * np.float32(1.0 / (math.sqrt(2.0 * math.pi) * epsilon))).astype(np.float32)
+
+
+def colour_index(image, bins):
+    """Quantise colours into histogram cells.
+
+    Parameters
+    ----------
+    image : (h, w, 3) uint8 RGB
+    bins : int
+        Bins per channel.
+
+    Returns
+    -------
+    index : (h, w) int32 in [0, bins**3)
+        ``r * bins^2 + g * bins + b`` of the quantised channels.
+    """
+    q = (np.arange(256) * bins // 256).astype(np.int32)
+    lut = np.stack([q * bins * bins, q * bins, q], axis=1)
+    return lut[image[..., 0], 0] + lut[image[..., 1], 1] + lut[image[..., 2], 2]
+
+
+def region_histogram(index, weights, bins, sigma):
+    """Estimate a region's colour density as a Gaussian-smoothed histogram (the paper's ``p_i``).
+
+    Parameters
+    ----------
+    index : (n,) or (h, w) int32
+        Colour cells from :func:`colour_index`.
+    weights : same shape as index, float32
+        Soft membership of each pixel, e.g. ``H(Phi)`` for ``Omega_1`` and ``1 - H(Phi)`` for
+        ``Omega_2`` (the E step).
+    bins : int
+    sigma : float
+        Standard deviation of the smoothing kernel ``K_sigma`` in bins (0 = none).
+
+    Returns
+    -------
+    density : (bins**3,) float32
+        Density per unit RGB volume (integrates to 1 over [0, 256)^3); all zeros if the weights
+        sum to zero.
+    """
+    hist = np.bincount(np.ravel(index), weights=np.ravel(weights).astype(np.float64),
+                       minlength=bins ** 3)
+    if sigma > 0:
+        hist = gaussian_filter(hist.reshape(bins, bins, bins), sigma, mode='constant',
+                               truncate=3.0).ravel()
+    total = hist.sum()
+    if total <= 0:
+        return np.zeros(bins ** 3, np.float32)
+    cell_volume = (256.0 / bins) ** 3
+    return (hist / (total * cell_volume)).astype(np.float32)
+
+
+def log_region_density(density, index, uniform_floor):
+    """Look up ``log p(I(x))`` of a histogram density mixed with a uniform outlier floor.
+
+    Parameters
+    ----------
+    density : (bins**3,) float32
+    index : (h, w) int32
+    uniform_floor : float
+        Weight ``f`` of ``p = (1 - f) density + f / 256^3``.
+
+    Returns
+    -------
+    log_p : (h, w) float32
+    """
+    mixed = ((1.0 - uniform_floor) * density + uniform_floor * UNIFORM_DENSITY)
+    return np.log(mixed.astype(np.float32))[index]
+
+
+def curvature(phi):
+    """Return the curvature ``div(grad Phi / |grad Phi|)`` by central differences.
+
+    This is the first variation of the smoothness term ``nu |grad H(Phi)|`` (times
+    ``H'(Phi)``).
+
+    Parameters
+    ----------
+    phi : (h, w) float32
+
+    Returns
+    -------
+    kappa : (h, w) float32
+        Clipped to [-1, 1] (a pixel grid cannot resolve tighter bends).
+    """
+    p = cv2.copyMakeBorder(phi, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
+    c = p[1:-1, 1:-1]
+    px = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
+    py = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
+    pxx = p[1:-1, 2:] - 2.0 * c + p[1:-1, :-2]
+    pyy = p[2:, 1:-1] - 2.0 * c + p[:-2, 1:-1]
+    pxy = 0.25 * (p[2:, 2:] - p[2:, :-2] - p[:-2, 2:] + p[:-2, :-2])
+    g2 = px * px + py * py
+    kappa = (pxx * py * py - 2.0 * px * py * pxy + pyy * px * px) / (g2 * np.sqrt(g2) + 1e-6)
+    return np.clip(kappa, -1.0, 1.0).astype(np.float32)
+
+
+def evolve_step(phi, llr, phi0, params):
+    """Advance ``Phi`` by one explicit gradient-descent step of the energy.
+
+    Implements ``dPhi/dt = H'(Phi) [llr + nu kappa] + 2 lambda (Phi0 - Phi)`` with
+    ``llr = log p1 - log p2`` (clipped), ``kappa`` from :func:`curvature`; the result is clipped
+    to the narrow band ``[-band, band]``.
+
+    Parameters
+    ----------
+    phi : (h, w) float32
+    llr : (h, w) float32
+        Data term ``log p1 - log p2``.
+    phi0 : (h, w) float32 or None
+        Signed distance function of the shape prior (``None`` = no prior term).
+    params : LevelSetParams
+
+    Returns
+    -------
+    phi : (h, w) float32
+        New level-set function (a new array).
+    """
+    force = heaviside_derivative(phi, params.epsilon) * (
+        np.clip(llr, -params.llr_clip, params.llr_clip) + params.nu * curvature(phi))
+    if phi0 is not None and params.prior_lambda > 0:
+        force += 2.0 * params.prior_lambda * (phi0 - phi)
+    out = phi + params.time_step * force
+    return np.clip(out, -params.band, params.band, out=out).astype(np.float32, copy=False)
+
+
+def _evolve_fused_py(phi, llr, phi0, has_prior, dt, epsilon, nu, lam2, llr_clip, band, out):
+    """Fused loop of :func:`evolve_step` (same equation; curvature only where ``H'`` matters)."""
+    h, w = phi.shape
+    c_h = 1.0 / (math.sqrt(2.0 * math.pi) * epsilon)
+    c_e = -0.5 / (epsilon * epsilon)
+    reach = 5.0 * epsilon
+    for y in range(h):
+        ym = max(y - 1, 0)
+        yp = min(y + 1, h - 1)
+        for x in range(w):
+            p = phi[y, x]
+            force = 0.0
+            if abs(p) < reach:
+                xm = max(x - 1, 0)
+                xp = min(x + 1, w - 1)
+                px = 0.5 * (phi[y, xp] - phi[y, xm])
+                py = 0.5 * (phi[yp, x] - phi[ym, x])
+                pxx = phi[y, xp] - 2.0 * p + phi[y, xm]
+                pyy = phi[yp, x] - 2.0 * p + phi[ym, x]
+                pxy = 0.25 * (phi[yp, xp] - phi[yp, xm] - phi[ym, xp] + phi[ym, xm])
+                g2 = px * px + py * py
+                kappa = (pxx * py * py - 2.0 * px * py * pxy + pyy * px * px) / (
+                    g2 * math.sqrt(g2) + 1e-6)
+                kappa = min(max(kappa, -1.0), 1.0)
+                data = min(max(llr[y, x], -llr_clip), llr_clip)
+                force = c_h * math.exp(c_e * p * p) * (data + nu * kappa)
+            if has_prior:
+                force += lam2 * (phi0[y, x] - p)
+            v = p + dt * force
+            out[y, x] = min(max(v, -band), band)
+
+
+if numba is not None:
+    _evolve_fused = numba.njit(cache=True, nogil=True, fastmath=True)(_evolve_fused_py)
+else:  # pragma: no cover
+    _evolve_fused = None
+
+
+_WARM = []
+
+
+def _warm_up():
+    """Compile (or load from numba's cache) the fused kernel once per process."""
+    if not _WARM and _evolve_fused is not None:
+        z = np.zeros((4, 4), np.float32)
+        _evolve_fused(z, z, z, True, 1.0, 1.0, 0.5, 0.1, 2.0, 6.0, np.empty_like(z))
+        _WARM.append(True)
+
+
+def evolve_step_fast(phi, llr, phi0, params):
+    """Return :func:`evolve_step` computed by a fused compiled loop (numba), if available.
+
+    Equal to :func:`evolve_step` up to float rounding except that the data and smoothness
+    terms are skipped where ``|Phi| >= 5 epsilon`` (``H'(Phi) < 4e-6``).
+
+    Parameters
+    ----------
+    phi, llr : (h, w) float32
+    phi0 : (h, w) float32 or None
+    params : LevelSetParams
+
+    Returns
+    -------
+    phi : (h, w) float32
+    """
+    if _evolve_fused is None:
+        return evolve_step(phi, llr, phi0, params)
+    out = np.empty_like(phi)
+    has_prior = phi0 is not None and params.prior_lambda > 0
+    _evolve_fused(phi, llr, phi if phi0 is None else phi0, has_prior, params.time_step,
+                  params.epsilon, params.nu, 2.0 * params.prior_lambda, params.llr_clip,
+                  params.band, out)
+    return out
+
+
+def resize_mask(mask, size):
+    """Resize a bool mask by area averaging and return the majority (bool, shape (h, w)).
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    size : tuple (w, h)
+    """
+    if mask.shape[1] == size[0] and mask.shape[0] == size[1]:
+        return mask.astype(bool)
+    small = cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    return small > 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Background model
+# ---------------------------------------------------------------------------------------------
+
+class BackgroundModel:
+    """Per-pixel Gaussian colour model of the static background of one camera.
+
+    Each pixel has a mean colour ``mu(x)`` (3 channels), a variance ``sigma(x)^2`` shared by the
+    channels and a flag telling whether the model is known there. It contributes the term
+    ``N(I(x); g mu(x), sigma(x)^2)`` of ``p2``. A per-frame exposure gain ``g`` absorbs global
+    brightness changes.
+
+    Parameters
+    ----------
+    width, height : int
+        Working resolution.
+    sigma_min : float
+        Lower bound of ``sigma``.
+    shadow_min : float
+        A pixel darker than the model by a factor in ``[shadow_min, 1]`` with the same
+        chromaticity also counts as background (cast shadows); 1 disables this.
+    """
+
+    def __init__(self, width, height, sigma_min=3.0, shadow_min=1.0):
+        self.shadow_min = float(shadow_min)
+        self.width = int(width)
+        self.height = int(height)
+        self.sigma_min = float(sigma_min)
+        self.mean = np.zeros((self.height, self.width, 3), np.float32)
+        self.var = np.full((self.height, self.width), self.sigma_min ** 2 * 4, np.float32)
+        self.known = np.zeros((self.height, self.width), bool)
+
+    @property
+    def any_known(self):
+        """Return True if the model is known at some pixel."""
+        return bool(self.known.any())
+
+    def learn(self, frames):
+        """Learn the model as the temporal median of a frame stack (a background plate).
+
+        The median ignores the person wherever it covers a pixel in less than half the frames;
+        the spread is the median absolute deviation scaled to a standard deviation.
+
+        Parameters
+        ----------
+        frames : (n, h, w, 3) uint8 at working resolution, n >= 1
+        """
+        stack = np.asarray(frames)
+        if stack.ndim != 4 or stack.shape[1:] != (self.height, self.width, 3):
+            raise ValueError(f'background frames: need shape (n, {self.height}, {self.width}, 3),'
+                             f' got {stack.shape}')
+        med = np.median(stack, axis=0).astype(np.float32)
+        if stack.shape[0] >= 3:
+            mad = np.median(np.abs(stack.astype(np.float32) - med), axis=0).mean(axis=2)
+            sigma = np.maximum(1.4826 * mad, self.sigma_min)
+        else:
+            sigma = np.full(med.shape[:2], 2.0 * self.sigma_min, np.float32)
+        self.mean = med
+        self.var = (sigma * sigma).astype(np.float32)
+        self.known = np.ones((self.height, self.width), bool)
+
+    def gain(self, image, background):
+        """Estimate the exposure gain ``g`` with ``I ~ g mu`` over background pixels.
+
+        Parameters
+        ----------
+        image : (h, w, 3) float32
+        background : (h, w) bool
+            Pixels believed to show the background (and where the model is known).
+
+        Returns
+        -------
+        g : float, 1.0 if there is too little evidence
+        """
+        sel = background[::4, ::4] & self.known[::4, ::4]
+        if np.count_nonzero(sel) < 50:
+            return 1.0
+        lum_i = image[::4, ::4].sum(axis=2)[sel]
+        lum_m = self.mean[::4, ::4].sum(axis=2)[sel]
+        ok = lum_m > 30.0
+        if np.count_nonzero(ok) < 50:
+            return 1.0
+        return float(np.clip(np.median(lum_i[ok] / lum_m[ok]), 0.2, 5.0))
+
+    def _window(self, roi, step):
+        if roi is None:
+            return slice(None, None, step), slice(None, None, step)
+        return slice(roi[0], roi[1], step), slice(roi[2], roi[3], step)
+
+    def mahalanobis2(self, image, gain, roi=None, step=1):
+        """Return the squared distance ``|I - g mu|^2 / sigma^2`` (inf where unknown).
+
+        Parameters
+        ----------
+        image : (h, w, 3) float32
+            The window ``[y0:y1:step, x0:x1:step]`` of the working image.
+        gain : float
+        roi : tuple (y0, y1, x0, x1) or None (whole image)
+        step : int
+            Sub-sampling stride of the window.
+
+        Returns
+        -------
+        d2 : (h, w) float32
+        """
+        ys, xs = self._window(roi, step)
+        mu = np.float32(gain) * self.mean[ys, xs]
+        diff = image - mu
+        diff *= diff
+        var = np.float32(gain * gain) * self.var[ys, xs]
+        d2 = (diff[..., 0] + diff[..., 1] + diff[..., 2]) / var
+        if self.shadow_min < 1.0:
+            # Cast shadow: I = alpha * g mu with alpha in [shadow_min, 1] is background too.
+            dot = (image * mu).sum(axis=2)
+            mm = (mu * mu).sum(axis=2) + np.float32(1e-3)
+            alpha = np.clip(dot / mm, self.shadow_min, 1.0)[..., None]
+            sdiff = image - alpha * mu
+            sdiff *= sdiff
+            d2s = (sdiff[..., 0] + sdiff[..., 1] + sdiff[..., 2]) / var
+            np.minimum(d2, d2s, out=d2)
+        d2[~self.known[ys, xs]] = np.inf
+        return d2
+
+    def density(self, d2, gain, roi=None):
+        """Return the per-pixel Gaussian density ``N(I; g mu, g^2 sigma^2)`` (0 where unknown).
+
+        Parameters
+        ----------
+        d2 : (h, w) float32
+            From :meth:`mahalanobis2` on the same window.
+        gain : float
+        roi : tuple (y0, y1, x0, x1) or None
+
+        Returns
+        -------
+        density : (h, w) float32
+            Per unit RGB volume.
+        """
+        ys, xs = self._window(roi, 1)
+        var = np.float32(gain * gain) * self.var[ys, xs]
+        norm = (np.float32(2.0 * np.pi) * var) ** np.float32(-1.5)
+        return (norm * np.exp(np.float32(-0.5) * np.minimum(d2, np.float32(200.0)))).astype(
+            np.float32)
+
+    def update(self, image, background, rate, gain=1.0):
+        """Selectively update the model at background pixels (a running Gaussian average).
+
+        Unknown pixels labelled background take the observed colour.
+
+        Parameters
+        ----------
+        image : (h, w, 3) float32
+        background : (h, w) bool
+        rate : float
+        gain : float
+            Exposure gain of this frame; the observation is divided by it.
+        """
+        obs = image * np.float32(1.0 / gain)
+        new = background & ~self.known
+        if new.any():
+            self.mean[new] = obs[new]
+            self.var[new] = (2.0 * self.sigma_min) ** 2
+            self.known |= new
+        if rate > 0:
+            upd = (background & ~new).view(np.uint8)
+            diff = obs - self.mean
+            diff *= diff
+            d2 = (diff[..., 0] + diff[..., 1] + diff[..., 2]) * np.float32(1.0 / 3.0)
+            cv2.accumulateWeighted(obs, self.mean, rate, upd)
+            cv2.accumulateWeighted(d2, self.var, rate, upd)
+            np.maximum(self.var, np.float32(self.sigma_min ** 2), out=self.var)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stateful segmenter
+# ---------------------------------------------------------------------------------------------
+
+class Segmenter:
+    """Segment the person in successive frames of one static camera.
+
+    Keeps the warm-start state between frames: the previous ``Phi``, the region histograms and
+    the background model.
+
+    Parameters
+    ----------
+    width, height : int
+        Input image size in pixels.
+    params : LevelSetParams or None
+    """
+
+    def __init__(self, width, height, params=None):
+        if int(width) < 8 or int(height) < 8:
+            raise ValueError(f'Segmenter: image size {width}x{height} is too small')
+        self.width = int(width)
+        self.height = int(height)
+        self.params = params if params is not None else LevelSetParams()
+        p = self.params
+        self.work_size = (max(8, int(round(self.width * p.scale))),
+                          max(8, int(round(self.height * p.scale))))
+        self.background = BackgroundModel(*self.work_size, sigma_min=p.background_sigma_min,
+                                          shadow_min=p.shadow_min)
+        _warm_up()
+        #: Timing of the last call in milliseconds (dict of stage -> ms).
+        self.last_timing = {}
+        #: True if the last frame was judged faulted (state not updated from it).
+        self.last_faulted = False
+        self.reset()
+
+    def reset(self):
+        """Forget the warm-start state (``Phi`` and histograms); keep the background model."""
+        self.phi = None
+        self.hist_fg = None
+        self.hist_bg = None
+        self.frames = 0
+
+    def reset_background(self):
+        """Forget the background model."""
+        self.background = BackgroundModel(*self.work_size,
+                                          sigma_min=self.params.background_sigma_min,
+                                          shadow_min=self.params.shadow_min)
+
+    # -- background ------------------------------------------------------------------------
+
+    def _to_work(self, rgb):
+        if self.work_size == (self.width, self.height):
+            return rgb
+        return cv2.resize(rgb, self.work_size, interpolation=cv2.INTER_AREA)
+
+    def learn_background(self, frames):
+        """Learn the background model from frames of this camera (e.g. sampled over the sequence).
+
+        Parameters
+        ----------
+        frames : iterable of (height, width, 3) uint8 RGB or (height, width) uint8
+        """
+        work = [self._to_work(validate_image(f, self.width, self.height)) for f in frames]
+        if not work:
+            raise ValueError('learn_background: no frames')
+        self.background.learn(np.stack(work))
+
+    # -- segmentation ----------------------------------------------------------------------
+
+    def _cold_start(self, work_f, phi0):
+        """Return the initial ``Phi`` (working resolution) without a usable previous result.
+
+        From the prior if there is one, else from change detection against the background
+        model, else from the rectangle ``init_rect`` (the paper's initialisation).
+        """
+        p = self.params
+        w, h = self.work_size
+        if phi0 is not None:
+            return phi0.copy()
+        if self.background.any_known:
+            gain = self.background.gain(work_f, np.ones((h, w), bool))
+            d2 = self.background.mahalanobis2(work_f, gain)
+            change = (d2 > p.change_threshold).astype(np.uint8)
+            change = cv2.morphologyEx(change, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+            change = cv2.morphologyEx(change, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(change, connectivity=8)
+            keep = np.zeros(n, bool)
+            keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= p.min_area * w * h
+            if keep.any():
+                return signed_distance(keep[labels])
+        x0, y0, x1, y1 = p.init_rect
+        rect = np.zeros((h, w), bool)
+        rect[int(y0 * h):max(int(y1 * h), int(y0 * h) + 1),
+             int(x0 * w):max(int(x1 * w), int(x0 * w) + 1)] = True
+        return signed_distance(rect)
+
+    def _roi(self, region):
+        """Return the bounding box (y0, y1, x0, x1) of a bool region plus the band, or None."""
+        rows = np.flatnonzero(region.any(axis=1))
+        if rows.size == 0:
+            return None
+        cols = np.flatnonzero(region.any(axis=0))
+        m = int(math.ceil(self.params.band)) + 2
+        h, w = region.shape
+        return (max(rows[0] - m, 0), min(rows[-1] + 1 + m, h),
+                max(cols[0] - m, 0), min(cols[-1] + 1 + m, w))
+
+    def _state_sdf(self, inside, reach):
+        """Return the signed distance of ``inside`` clipped to ``+-reach``, computed in its box."""
+        region = self._roi(inside)
+        out = np.full(inside.shape, -reach, np.float32)
+        if region is None:
+            return out
+        m = int(math.ceil(reach))
+        h, w = inside.shape
+        y0, y1 = max(region[0] - m, 0), min(region[1] + m, h)
+        x0, x1 = max(region[2] - m, 0), min(region[3] + m, w)
+        crop = inside[y0:y1, x0:x1]
+        if crop.all():
+            return np.clip(signed_distance(inside), -reach, reach)
+        out[y0:y1, x0:x1] = np.clip(signed_distance(crop), -reach, reach)
+        return out
+
+    def _data_term(self, index_r, bg_dens, hist_fg, hist_bg):
+        """Return ``log p1 - log p2`` per pixel for given region histograms.
+
+        ``p1 = (1 - f) h1 + f U`` and ``p2 = w N_bg + (1 - w) ((1 - f) h2 + f U)`` with the
+        uniform floor ``f`` and the background model weight ``w`` (0 where it is unknown).
+
+        Returns
+        -------
+        llr : (h, w) float32
+        """
+        f = self.params.uniform_floor
+        log_p1 = log_region_density(hist_fg, index_r, f)
+        p2 = (1.0 - f) * hist_bg[index_r] + np.float32(f * UNIFORM_DENSITY)
+        if bg_dens is not None:
+            value, w = bg_dens
+            p2 = (1.0 - w) * p2 + w * value
+        return (log_p1 - np.log(p2)).astype(np.float32)
+
+    def _estimate(self, phi_r, index_r, hist_fg, hist_bg, fresh):
+        """Re-estimate ``p1`` and ``p2`` from the current partition (the EM step).
+
+        The histograms are weighted by ``H(Phi)`` and ``1 - H(Phi)`` over the region of
+        interest (a band around the contour, hence local densities) and blended with the
+        previous estimates by ``hist_blend`` unless ``fresh``.
+
+        Returns
+        -------
+        hist_fg, hist_bg : (bins**3,) float32
+        """
+        p = self.params
+        h_phi = heaviside(phi_r, p.epsilon)
+        new_fg = region_histogram(index_r, h_phi, p.bins, p.hist_sigma)
+        new_bg = region_histogram(index_r, 1.0 - h_phi, p.bins, p.hist_sigma)
+        if not fresh and hist_fg is not None and new_fg.any():
+            new_fg = p.hist_blend * new_fg + (1.0 - p.hist_blend) * hist_fg
+        if not fresh and hist_bg is not None and new_bg.any():
+            new_bg = p.hist_blend * new_bg + (1.0 - p.hist_blend) * hist_bg
+        return new_fg, new_bg
+
+    def segment(self, image, prior_mask=None):
+        """Segment one frame.
+
+        Parameters
+        ----------
+        image : (height, width, 3) uint8 RGB or (height, width) uint8 mono
+        prior_mask : (height, width) uint8 or bool, or None
+            Model silhouette projected by the tracker for this frame (non-zero = person);
+            its signed distance function is ``Phi0``.
+
+        Returns
+        -------
+        mask : (height, width) uint8
+            255 = person (incl. garment), 0 = background.
+
+        Raises
+        ------
+        ValueError
+            If the image or the prior is malformed (shape, dtype, non-finite values).
+        """
+        t_start = time.perf_counter()
+        p = self.params
+        rgb = validate_image(image, self.width, self.height)
+        prior = None if prior_mask is None else validate_mask(prior_mask, self.width,
+                                                              self.height)
+        w, h = self.work_size
+        work = self._to_work(rgb)
+        work_f = work.astype(np.float32)
+        reach = p.prior_reach * p.band
+        phi0 = None
+        if prior is not None:
+            phi0 = np.clip(signed_distance(resize_mask(prior, self.work_size)), -reach, reach)
+            if not (phi0 > 0).any():
+                phi0 = None   # the model projects outside the image: no usable prior
+        bg = self.background
+        t_prep = time.perf_counter()
+
+        cold = self.phi is None or self.hist_fg is None
+        if cold:
+            phi_prev = self._cold_start(work_f, phi0)
+        else:
+            phi_prev = self.phi
+        iterations = p.first_iterations if cold else p.iterations
+
+        # Region of interest: the contour may move by track_reach from the previous one.
+        region = phi_prev > -(p.track_reach if not cold else p.band)
+        if phi0 is not None:
+            region |= phi0 > -p.band
+        roi = self._roi(region)
+
+        # Exposure gain and fault check on the known background far from the person.
+        gain = 1.0
+        faulted = False
+        use_bg = bg.any_known and p.background_weight > 0
+        if use_bg:
+            far_bg = ~region & bg.known
+            gain = bg.gain(work_f, far_bg)
+            sel = far_bg[::4, ::4]
+            if np.count_nonzero(sel) >= 50:
+                d2_sub = bg.mahalanobis2(work_f[::4, ::4], gain, step=4)
+                changed = np.count_nonzero((d2_sub > p.change_threshold) & sel)
+                faulted = changed / np.count_nonzero(sel) > p.fault_fraction
+            if faulted:
+                use_bg = False
+
+        phi_out = np.full((h, w), -p.band, np.float32)
+        hist_fg, hist_bg = self.hist_fg, self.hist_bg
+        if roi is not None:
+            y0, y1, x0, x1 = roi
+            index_r = colour_index(work[y0:y1, x0:x1], p.bins)
+            phi0_r = None if phi0 is None else phi0[y0:y1, x0:x1]
+            bg_dens = None
+            if use_bg:
+                d2 = bg.mahalanobis2(work_f[y0:y1, x0:x1], gain, roi)
+                bg_dens = (bg.density(d2, gain, roi),
+                           np.float32(p.background_weight) * bg.known[y0:y1, x0:x1])
+            phi_r = np.clip(phi_prev[y0:y1, x0:x1], -p.band, p.band)
+            if cold:
+                hist_fg, hist_bg = self._estimate(phi_r, index_r, None, None, True)
+            if p.data_init:
+                # Start from the pixel-wise decision of the data term (the previous frame's
+                # densities when warm, those of the initial partition when cold), restricted
+                # to where the person can be; keep the previous contour if it is implausible.
+                llr = self._data_term(index_r, bg_dens, hist_fg, hist_bg)
+                init = ((llr > 0) & region[y0:y1, x0:x1]).astype(np.uint8)
+                init = cv2.morphologyEx(init, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+                area = np.count_nonzero(init) / float(w * h)
+                if p.min_area <= area <= p.max_area:
+                    phi_r = np.clip(signed_distance(init), -p.band, p.band)
+            for it in range(iterations):
+                if it % p.em_every == 0:
+                    hist_fg, hist_bg = self._estimate(phi_r, index_r, hist_fg, hist_bg, False)
+                    llr = self._data_term(index_r, bg_dens, hist_fg, hist_bg)
+                phi_r = evolve_step_fast(phi_r, llr, phi0_r, p)
+                if (it + 1) % p.reinit_every == 0 and it + 1 < iterations:
+                    phi_r = reinitialize(phi_r, p.band)
+            phi_out[y0:y1, x0:x1] = phi_r
+        t_evolve = time.perf_counter()
+
+        # Output at full resolution: bilinear upsampling keeps the sub-pixel zero level.
+        if self.work_size != (self.width, self.height):
+            phi_full = cv2.resize(phi_out, (self.width, self.height),
+                                  interpolation=cv2.INTER_LINEAR)
+        else:
+            phi_full = phi_out
+        mask = np.where(phi_full > 0, np.uint8(255), np.uint8(0))
+
+        inside = phi_out > 0
+        area = np.count_nonzero(inside) / float(w * h)
+        lost = not (p.min_area <= area <= p.max_area)
+        if not faulted:
+            if lost:
+                self.phi = self.hist_fg = self.hist_bg = None
+            else:
+                self.phi = self._state_sdf(inside, reach)
+                self.hist_fg, self.hist_bg = hist_fg, hist_bg
+                every = p.background_every
+                if (p.background_rate > 0 and (bg.any_known or p.background_online)
+                        and (self.frames % every == 0 or not bg.any_known)):
+                    bgmask = self.phi < -p.background_margin
+                    if phi0 is not None:
+                        bgmask &= phi0 < -p.background_margin
+                        bgmask |= phi0 <= -reach
+                    bg.update(work_f, bgmask, min(1.0, p.background_rate * every), gain)
+        self.last_faulted = faulted
+        self.frames += 1
+        t_end = time.perf_counter()
+        self.last_timing = {'prepare': 1e3 * (t_prep - t_start),
+                            'evolve': 1e3 * (t_evolve - t_prep),
+                            'finish': 1e3 * (t_end - t_evolve),
+                            'total': 1e3 * (t_end - t_start)}
+        return mask

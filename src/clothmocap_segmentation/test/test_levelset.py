@@ -1,0 +1,187 @@
+"""Tests of the level-set core on small synthetic images (no ROS)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from clothmocap_segmentation import levelset as ls
+from clothmocap_segmentation import synthetic as syn
+
+
+def _textured(h, w, mean, std, rng):
+    return np.clip(rng.normal(mean, std, (h, w, 3)), 0, 255).astype(np.uint8)
+
+
+def _disc(h, w, cy, cx, r):
+    yy, xx = np.mgrid[:h, :w]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 < r ** 2
+
+
+# -- pure building blocks -------------------------------------------------------------------
+
+def test_signed_distance_sign_and_values():
+    mask = np.zeros((40, 50), bool)
+    mask[10:30, 15:35] = True
+    phi = ls.signed_distance(mask)
+    assert phi.dtype == np.float32 and phi.shape == mask.shape
+    assert (phi[mask] > 0).all() and (phi[~mask] < 0).all()
+    assert phi[20, 15] == pytest.approx(0.5)        # boundary pixel inside
+    assert phi[20, 14] == pytest.approx(-0.5)       # boundary pixel outside
+    assert phi[20, 5] == pytest.approx(-9.5, abs=0.1)
+    assert phi[20, 25] == pytest.approx(9.5, abs=0.1)
+
+
+@pytest.mark.parametrize('value, expected', [(0, -90.0), (1, 90.0)])
+def test_signed_distance_without_boundary(value, expected):
+    phi = ls.signed_distance(np.full((40, 50), value, np.uint8))
+    assert np.all(phi == expected)
+
+
+def test_heaviside_and_derivative():
+    s = np.linspace(-6, 6, 1201, dtype=np.float32)
+    h = ls.heaviside(s, 1.0)
+    assert h[0] < 1e-6 and h[-1] > 1 - 1e-6 and h[600] == pytest.approx(0.5)
+    assert np.all(np.diff(h) >= 0)
+    numeric = np.gradient(h, s)
+    assert np.allclose(numeric, ls.heaviside_derivative(s, 1.0), atol=1e-3)
+
+
+def test_region_histogram_is_a_density():
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    idx = ls.colour_index(img, 8)
+    assert idx.min() >= 0 and idx.max() < 8 ** 3
+    dens = ls.region_histogram(idx, np.ones(idx.shape, np.float32), 8, 1.0)
+    assert dens.shape == (512,)
+    assert dens.sum() * (256 / 8) ** 3 == pytest.approx(1.0, rel=1e-5)
+    assert not ls.region_histogram(idx, np.zeros(idx.shape, np.float32), 8, 1.0).any()
+
+
+def test_curvature_of_a_circle():
+    yy, xx = np.mgrid[:101, :101]
+    phi = (20.0 - np.hypot(yy - 50, xx - 50)).astype(np.float32)
+    kappa = ls.curvature(phi)
+    ring = np.abs(phi) < 1.0
+    # The region is inside (Phi > 0), so div(grad Phi / |grad Phi|) = -1 / r on the contour.
+    assert np.median(kappa[ring]) == pytest.approx(-1 / 20, abs=0.01)
+
+
+def test_evolve_step_with_prior_only_converges_to_the_prior():
+    params = ls.LevelSetParams(nu=0.0, prior_lambda=0.2, band=10.0)
+    phi0 = np.clip(ls.signed_distance(_disc(60, 60, 30, 30, 12)), -10, 10)
+    phi = np.clip(ls.signed_distance(_disc(60, 60, 30, 34, 12)), -10, 10)
+    zero = np.zeros_like(phi)
+    for _ in range(100):
+        phi = ls.evolve_step(phi, zero, phi0, params)
+    assert syn.iou(phi > 0, phi0 > 0) > 0.98
+
+
+def test_reinitialize_keeps_subpixel_zero_level():
+    x = np.arange(40, dtype=np.float32)
+    phi = np.tile(10.3 - x, (20, 1)) * 2.0        # slope 2, zero at x = 10.3
+    out = ls.reinitialize(phi, 8.0)
+    assert out[5, 10] == pytest.approx(0.3, abs=0.02)
+    assert out[5, 11] == pytest.approx(-0.7, abs=0.02)
+
+
+# -- the segmenter ---------------------------------------------------------------------------
+
+def test_disc_on_textured_background_is_found():
+    rng = np.random.default_rng(0)
+    h, w = 120, 160
+    img = _textured(h, w, 80, 20, rng)
+    disc = _disc(h, w, 60, 70, 30)
+    img[disc] = _textured(h, w, 190, 20, rng)[disc]
+    seg = ls.Segmenter(w, h, ls.LevelSetParams(scale=1.0, init_rect=(0.1, 0.1, 0.9, 0.9)))
+    mask = seg.segment(img)
+    assert mask.dtype == np.uint8 and mask.shape == (h, w)
+    assert set(np.unique(mask)) <= {0, 255}
+    assert syn.iou(mask, disc) > 0.95
+
+
+def test_prior_pulls_the_contour_where_colours_are_ambiguous():
+    rng = np.random.default_rng(3)
+    h, w = 120, 160
+    img = _textured(h, w, 90, 12, rng)
+    disc = _disc(h, w, 60, 80, 32)
+    left = disc & (np.mgrid[:h, :w][1] < 80)
+    img[left] = _textured(h, w, 200, 12, rng)[left]  # the right half looks like background
+    params = ls.LevelSetParams(scale=1.0, init_rect=(0.2, 0.1, 0.8, 0.9), prior_lambda=0.1)
+    without = ls.Segmenter(w, h, params).segment(img)
+    prior = disc.astype(np.uint8) * 255
+    with_prior = ls.Segmenter(w, h, params).segment(img, prior)
+    iou_without, iou_with = syn.iou(without, disc), syn.iou(with_prior, disc)
+    assert iou_without < 0.7
+    assert iou_with > 0.9 and iou_with > iou_without + 0.2
+
+
+@pytest.mark.parametrize('value', [0, 128, 255])
+def test_constant_image_gives_empty_or_full_mask(value):
+    seg = ls.Segmenter(64, 48)
+    for _ in range(3):
+        mask = seg.segment(np.full((48, 64, 3), value, np.uint8))
+        frac = np.count_nonzero(mask) / mask.size
+        assert mask.shape == (48, 64) and (frac < 0.01 or frac > 0.99 or
+                                           set(np.unique(mask)) <= {0, 255})
+
+
+def test_constant_image_with_background_model_is_empty():
+    seg = ls.Segmenter(64, 48)
+    frame = np.full((48, 64, 3), 100, np.uint8)
+    seg.learn_background([frame] * 3)
+    assert not seg.segment(frame).any()
+
+
+@pytest.mark.parametrize('image, message', [
+    (np.zeros((48, 63, 3), np.uint8), 'size'),
+    (np.zeros((48, 64, 4), np.uint8), 'shape'),
+    (np.full((48, 64, 3), np.nan, np.float32), 'non-finite'),
+    (np.full((48, 64, 3), 300.0, np.float32), '[0, 255]'),
+    (np.zeros((48, 64, 3), np.complex64), 'dtype'),
+])
+def test_bad_input_is_rejected(image, message):
+    seg = ls.Segmenter(64, 48)
+    with pytest.raises(ValueError, match='image') as err:
+        seg.segment(image)
+    assert message in str(err.value)
+
+
+def test_bad_prior_is_rejected():
+    seg = ls.Segmenter(64, 48)
+    with pytest.raises(ValueError, match='prior_mask'):
+        seg.segment(np.zeros((48, 64, 3), np.uint8), np.zeros((48, 60), np.uint8))
+
+
+def test_mono_image_is_accepted():
+    seg = ls.Segmenter(64, 48)
+    assert seg.segment(np.zeros((48, 64), np.uint8)).shape == (48, 64)
+
+
+@pytest.mark.parametrize('field, value', [('nu', -1.0), ('bins', 1), ('iterations', 2.5),
+                                          ('scale', math.nan), ('init_rect', (0.5, 0, 0.4, 1))])
+def test_params_are_validated(field, value):
+    with pytest.raises(ValueError, match=field):
+        ls.LevelSetParams(**{field: value})
+
+
+def test_synthetic_walk_with_background_plate_and_a_black_frame():
+    frames, masks, priors = syn.sequence(n_frames=60, standing=4, seed=2)
+    seg = ls.Segmenter(640, 480)
+    seg.learn_background(frames[::2])
+    ious = []
+    for i, frame in enumerate(frames):
+        if i == 12:   # a faulted (black) frame must not corrupt the warm-start state
+            seg.segment(np.zeros_like(frame))
+            assert seg.last_faulted
+        ious.append(syn.iou(seg.segment(frame), masks[i]))
+    assert min(ious) > 0.9 and np.mean(ious) > 0.94
+
+
+def test_synthetic_walk_with_prior_and_online_background():
+    frames, masks, priors = syn.sequence(n_frames=12, standing=4, seed=4)
+    seg = ls.Segmenter(640, 480)
+    ious = [syn.iou(seg.segment(f, p), m) for f, m, p in zip(frames, masks, priors)]
+    assert min(ious) > 0.9
+    seg.reset()
+    assert seg.phi is None and seg.background.any_known
