@@ -1,0 +1,17 @@
+# Source me (bash): the environment of a built clothmocap workspace.
+#   . tools/env.sh
+# Activates .venv, sources install/setup.bash and exports the DDS settings every clothmocap
+# process needs (shipped Fast DDS profile, localhost discovery, a free ROS_DOMAIN_ID in
+# 100..200 unless CLOTHMOCAP_DOMAIN_ID is set); see clothmocap_bringup/dds.py.
+_cm_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+if [ ! -f "$_cm_root/install/setup.bash" ]; then
+  echo "tools/env.sh: $_cm_root/install/setup.bash missing: run 'make setup' first" >&2
+  return 1
+fi
+# shellcheck disable=SC1091
+. "$_cm_root/.venv/bin/activate"
+# shellcheck disable=SC1091
+. "$_cm_root/install/setup.bash"
+eval "$(python -m clothmocap_bringup.dds ${CLOTHMOCAP_DOMAIN_ID:+--domain-id "$CLOTHMOCAP_DOMAIN_ID"})" \
+  || return 1
+unset _cm_root
