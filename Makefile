@@ -33,7 +33,7 @@ demo: setup
 	@$(ENV) $(DEMO)
 
 bags: setup
-	@$(ENV) clothmocap studio suite $(BAGS_DIR)/
+	@$(ENV) clothmocap studio suite $(BAGS_DIR)/ && clothmocap studio suite $(BAGS_DIR)/untuned/
 
 bench: setup
 	@shopt -s nullglob; benches=(bench/*.py); \

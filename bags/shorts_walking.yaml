@@ -1,0 +1,14 @@
+# Standard suite: shorts, walking (cam1 goes dark for 20 frames)
+name: shorts_walking
+motion: {type: walking}
+garment: {type: shorts}
+frames: 200
+fps: 30
+seed: 21
+subject: {model: parametric, height: 1.78, hip_width: 0.19, waist_girth: 0.82, hip_girth: 0.96,
+          thigh_girth: 0.56, knee_girth: 0.39, calf_girth: 0.38, ankle_girth: 0.23,
+          foot_length: 0.27}
+rig: {radius: 3.5, height: [1.0, 1.6]}
+faults:
+  dark:
+    - {camera: cam1, start: 100, frames: 20}
