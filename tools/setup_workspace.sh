@@ -2,8 +2,8 @@
 # Set up the clothmocap workspace on a fresh machine, idempotently:
 #   1. create the virtual environment .venv/ if it is missing (python3.11, else python3.12,
 #      else python3; override with PYTHON=/path/to/python);
-#   2. pip install -r requirements.txt, only when requirements.txt changed since the last
-#      successful install (stamp .venv/.clothmocap-requirements);
+#   2. pip install -r requirements.txt (and --no-deps -r requirements-nodeps.txt), only when
+#      either changed since the last successful install (stamp .venv/.clothmocap-requirements);
 #   3. rewrite the ROS wheels' exported CMake paths (tools/patch_ros_cmake.py, see
 #      ENVIRONMENT.md);
 #   4. colcon build --symlink-install, only when a build input changed since the last
@@ -50,11 +50,14 @@ vpy="$venv/bin/python"
 
 # 2. pinned requirements
 req_stamp="$venv/.clothmocap-requirements"
-req_hash="$(sha256sum requirements.txt | cut -d' ' -f1) $("$vpy" -c 'import sys; print(sys.version)' | head -1)"
+req_hash="$(cat requirements.txt requirements-nodeps.txt | sha256sum | cut -d' ' -f1) $("$vpy" -c 'import sys; print(sys.version)' | head -1)"
 if [ ! -f "$req_stamp" ] || [ "$(cat "$req_stamp")" != "$req_hash" ]; then
   log 'installing requirements.txt into .venv'
   # (the filter drops pip's notes about extra index folders this machine does not have)
   "$vpy" -m pip install --disable-pip-version-check -q -r requirements.txt 2>&1 \
+    | { grep -v 'is ignored: it is neither a file nor a directory' || true; }
+  # data-only packages (requirements-nodeps.txt says why)
+  "$vpy" -m pip install --disable-pip-version-check -q --no-deps -r requirements-nodeps.txt 2>&1 \
     | { grep -v 'is ignored: it is neither a file nor a directory' || true; }
   echo "$req_hash" > "$req_stamp"
 else
