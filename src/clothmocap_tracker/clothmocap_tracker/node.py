@@ -1,0 +1,359 @@
+"""The tracker node: every camera's ``silhouette`` -> pose, cloth and shape priors.
+
+Subscribes ``camK/silhouette`` (sensor_msgs/Image mono8, nonzero = person) and ``camK/camera_info``
+for every camera of rig.yaml, groups the silhouettes by exact stamp, waits for a missing camera
+at most ``camera_timeout`` seconds and tracks each frame with the cameras present
+(:class:`clothmocap_tracker.tracker.Tracker`).  Per frame it publishes, all with the frame's
+stamp: ``joint_states`` (contract names, rad), ``root_pose`` (M_root, world), ``cloth_mesh``
+(clothmocap_msgs/ClothMesh), ``cloth_marker`` (visualization_msgs/Marker TRIANGLE_LIST), each
+camera's ``camK/shape_prior`` predicted for the next frame, and last ``tracking_status`` (it
+means "frame done").  Every frame gets a finite pose; doubt or failure is flagged in the status.
+"""
+
+import time
+
+from clothmocap_msgs.msg import ClothMesh, TrackingStatus, Wind as WindMsg
+from geometry_msgs.msg import Point, PoseStamped
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from shape_msgs.msg import MeshTriangle
+from visualization_msgs.msg import Marker
+
+from clothmocap_core import kinematics as kin
+from clothmocap_core.errors import ContractError
+from clothmocap_core.rig import load_rig
+from clothmocap_core.subject import load_subject
+
+from .tracker import Tracker, TrackerParams
+
+GARMENT_CODES = {'none': ClothMesh.GARMENT_NONE, 'skirt': ClothMesh.GARMENT_SKIRT,
+                 'shorts': ClothMesh.GARMENT_SHORTS}
+
+
+def stamp_to_ns(stamp):
+    """Return a builtin_interfaces/Time as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def image_to_mask(msg, width, height):
+    """Convert a silhouette sensor_msgs/Image to a (height, width) uint8 mask.
+
+    Raises
+    ------
+    ValueError
+        One line naming what is wrong (encoding, size, data length).
+    """
+    if msg.encoding not in ('mono8', '8UC1'):
+        raise ValueError(f'encoding {msg.encoding!r}, expected mono8')
+    if msg.width != width or msg.height != height:
+        raise ValueError(f'size {msg.width}x{msg.height}, expected {width}x{height} (rig.yaml)')
+    step = msg.step or msg.width
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8) if not isinstance(
+        msg.data, (bytes, bytearray)) else np.frombuffer(msg.data, dtype=np.uint8)
+    if step < msg.width or len(data) < step * msg.height:
+        raise ValueError(f'data length {len(data)} < step {step} x height {msg.height}')
+    return data[:step * msg.height].reshape(msg.height, step)[:, :msg.width]
+
+
+def mask_to_image(mask, header, frame_id):
+    """Return a mono8 sensor_msgs/Image of a (h, w) uint8 mask."""
+    msg = Image()
+    msg.header.stamp = header.stamp
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(mask.shape[0]), int(mask.shape[1])
+    msg.encoding = 'mono8'
+    msg.is_bigendian = 0
+    msg.step = msg.width
+    msg.data = np.ascontiguousarray(mask, dtype=np.uint8).tobytes()
+    return msg
+
+
+def joint_state_msg(theta, header):
+    """Return sensor_msgs/JointState with the contract's joint names (rad)."""
+    msg = JointState()
+    msg.header = header
+    msg.name = list(kin.JOINT_NAMES)
+    msg.position = [float(v) for v in theta]
+    return msg
+
+
+def pose_msg(M, header):
+    """Return geometry_msgs/PoseStamped of the root pose M_root (model -> world)."""
+    msg = PoseStamped()
+    msg.header = header
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in M[:3, 3])
+    q = kin.quaternion_from_matrix(M[:3, :3])
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
+def cloth_msgs(result, garment_type, header):
+    """Return (ClothMesh, Marker) of a tracking result's garment (empty if none)."""
+    mesh = ClothMesh()
+    mesh.header = header
+    mesh.garment_type = GARMENT_CODES.get(garment_type, ClothMesh.GARMENT_NONE)
+    marker = Marker()
+    marker.header = header
+    marker.ns = 'cloth'
+    marker.id = 0
+    marker.type = Marker.TRIANGLE_LIST
+    wind = result.wind
+    mesh.wind = WindMsg()
+    if wind is not None and float(wind.force) > 0:
+        d = np.asarray(wind.direction, dtype=np.float64)
+        mesh.wind.direction.x, mesh.wind.direction.y, mesh.wind.direction.z = (float(v)
+                                                                               for v in d)
+        mesh.wind.force = float(wind.force)
+    cloth = result.cloth
+    if cloth is None or len(cloth.vertices) == 0:
+        marker.action = Marker.DELETE
+        return mesh, marker
+    V = np.asarray(cloth.vertices, dtype=np.float64)
+    F = np.asarray(cloth.faces, dtype=np.int64)
+    mesh.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in V]
+    mesh.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in F]
+    fixed = np.asarray(cloth.fixed, dtype=bool)
+    mesh.vertex_state = [ClothMesh.VERTEX_FIXED if f else ClothMesh.VERTEX_FREE for f in fixed]
+    marker.action = Marker.ADD
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = marker.scale.y = marker.scale.z = 1.0
+    marker.color.r, marker.color.g, marker.color.b, marker.color.a = 0.8, 0.2, 0.3, 0.8
+    marker.points = [mesh.vertices[i] for i in F.reshape(-1)]
+    return mesh, marker
+
+
+class TrackerNode(Node):
+    """ROS wrapper of :class:`Tracker` (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('tracker', **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter('rig_file', '', d(description='Path of rig.yaml (intrinsics '
+                                                 'and extrinsics of every camera)'))
+        self.declare_parameter('subject_file', '', d(description='Path of subject.yaml'))
+        self.declare_parameter('camera_timeout', 0.5, d(
+            description='Seconds to wait for a missing camera of a frame before tracking it '
+            'with the cameras present',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)]))
+        defaults = TrackerParams()
+        self.declare_parameter('scale', defaults.scale, d(
+            description='Working resolution of registration relative to the images',
+            floating_point_range=[FloatingPointRange(from_value=0.1, to_value=1.0)]))
+        self.declare_parameter('iterations', defaults.iterations, d(
+            description='Registration iterations per pass',
+            integer_range=[IntegerRange(from_value=1, to_value=200, step=1)]))
+        self.declare_parameter('use_cloth', True, d(
+            description='Model the garment (false: fit the body alone)'))
+        self.declare_parameter('wind_samples', defaults.wind_samples, d(
+            description='Wind directions sampled per pass (0: no wind search)',
+            integer_range=[IntegerRange(from_value=0, to_value=64, step=1)]))
+        self.declare_parameter('publish_priors', True, d(
+            description='Publish camK/shape_prior for the next frame'))
+        self.declare_parameter('initial_root_pose', [0.0], d(
+            description='Override the automatic initialization: x y z qx qy qz qw of M_root '
+            '(a single value: automatic)'))
+        self.declare_parameter('initial_joint_angles', [0.0], d(
+            description='With initial_root_pose: the 10 joint angles, rad (a single value: '
+            'zeros)'))
+        for kind, (lo, hi) in kin.DEFAULT_LIMITS_DEG.items():
+            self.declare_parameter(f'limits.{kind}', [lo, hi], d(
+                description=f'Joint limits of {kind}, degrees [lower, upper]'))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        rig_file = self.get_parameter('rig_file').value
+        subject_file = self.get_parameter('subject_file').value
+        if not rig_file:
+            raise ContractError('tracker', 'rig_file', 'parameter not set')
+        if not subject_file:
+            raise ContractError('tracker', 'subject_file', 'parameter not set')
+        self.rig = load_rig(rig_file)
+        self.subject = load_subject(subject_file)
+        limits = {kind: tuple(self.get_parameter(f'limits.{kind}').value)
+                  for kind in kin.DEFAULT_LIMITS_DEG}
+        params = TrackerParams(scale=self.get_parameter('scale').value,
+                               iterations=self.get_parameter('iterations').value,
+                               use_cloth=self.get_parameter('use_cloth').value,
+                               wind_samples=self.get_parameter('wind_samples').value,
+                               limits_deg=limits)
+        self.tracker = Tracker(self.rig, self.subject, params)
+        initial = self._initial_pose()
+        if initial is not None:
+            self.tracker.reset(initial)
+        self.timeout = float(self.get_parameter('camera_timeout').value)
+        self.publish_priors = bool(self.get_parameter('publish_priors').value)
+
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        qo = QoSOverridingOptions.with_default_policies
+        self.pub_joints = self.create_publisher(JointState, 'joint_states', qos,
+                                                qos_overriding_options=qo())
+        self.pub_root = self.create_publisher(PoseStamped, 'root_pose', qos,
+                                              qos_overriding_options=qo())
+        self.pub_mesh = self.create_publisher(ClothMesh, 'cloth_mesh', qos,
+                                              qos_overriding_options=qo())
+        self.pub_marker = self.create_publisher(Marker, 'cloth_marker', qos,
+                                                qos_overriding_options=qo())
+        self.pub_status = self.create_publisher(TrackingStatus, 'tracking_status', qos,
+                                                qos_overriding_options=qo())
+        self.pub_prior = {}
+        self.pending = {}          # stamp_ns -> {'t': first arrival, 'masks': {}, 'errors': []}
+        self.last_done = None
+        self.info_checked = set()
+        for cam in self.rig.cameras:
+            self.pub_prior[cam.name] = self.create_publisher(
+                Image, f'{cam.name}/shape_prior', qos, qos_overriding_options=qo())
+            self.create_subscription(
+                Image, f'{cam.name}/silhouette',
+                lambda msg, name=cam.name: self._on_silhouette(name, msg), qos,
+                qos_overriding_options=qo())
+            self.create_subscription(
+                CameraInfo, f'{cam.name}/camera_info',
+                lambda msg, name=cam.name: self._on_info(name, msg), qos,
+                qos_overriding_options=qo())
+        self.timer = self.create_timer(max(min(self.timeout / 4.0, 0.05), 0.005), self._on_timer)
+        #: Frames published (for tests and diagnostics).
+        self.frames = 0
+        self.get_logger().info(
+            f'tracking {self.subject.garment.type} subject with {len(self.rig.cameras)} cameras '
+            f'({", ".join(self.rig.names)})')
+
+    # ------------------------------------------------------------- parameters
+    def _initial_pose(self):
+        pose = list(self.get_parameter('initial_root_pose').value)
+        if len(pose) <= 1:
+            return None
+        if len(pose) != 7:
+            raise ContractError('tracker', 'initial_root_pose', f'expected 7 values (x y z qx '
+                                f'qy qz qw), got {len(pose)}')
+        angles = list(self.get_parameter('initial_joint_angles').value)
+        if len(angles) <= 1:
+            angles = [0.0] * kin.N_JOINTS
+        if len(angles) != kin.N_JOINTS:
+            raise ContractError('tracker', 'initial_joint_angles',
+                                f'expected {kin.N_JOINTS} values, got {len(angles)}')
+        M = kin.pose_from_rt(kin.matrix_from_quaternion(pose[3:]), pose[:3])
+        return M, np.array(angles, dtype=np.float64)
+
+    def _on_set_parameters(self, params):
+        for p in params:
+            if p.name == 'camera_timeout':
+                if not 0.0 <= float(p.value) <= 60.0:
+                    return SetParametersResult(successful=False, reason='camera_timeout '
+                                               'outside 0..60 s')
+                self.timeout = float(p.value)
+            elif p.name.startswith('limits.'):
+                v = list(p.value)
+                if len(v) != 2 or not v[0] < v[1]:
+                    return SetParametersResult(successful=False,
+                                               reason=f'{p.name}: expected [lower, upper]')
+        return SetParametersResult(successful=True)
+
+    # --------------------------------------------------------------- inputs
+    def _on_info(self, name, msg):
+        if name in self.info_checked:
+            return
+        self.info_checked.add(name)
+        cam = self.rig.camera(name)
+        K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+        if (msg.width, msg.height) != (cam.width, cam.height) or not np.allclose(
+                K, cam.K, rtol=1e-6, atol=1e-6):
+            self.get_logger().warning(
+                f'{name}/camera_info: differs from rig.yaml ({msg.width}x{msg.height}); using '
+                'rig.yaml')
+
+    def _on_silhouette(self, name, msg):
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.last_done is not None and stamp <= self.last_done:
+            self.get_logger().warning(f'{name}/silhouette: stamp {stamp} ns is not newer than '
+                                      'the last tracked frame; ignored')
+            return
+        cam = self.rig.camera(name)
+        entry = self.pending.setdefault(stamp, {'t': time.monotonic(), 'masks': {},
+                                                'errors': [], 'header': msg.header})
+        try:
+            entry['masks'][name] = image_to_mask(msg, cam.width, cam.height)
+        except ValueError as e:
+            entry['masks'][name] = None
+            entry['errors'].append(f'{name}/silhouette: {e}')
+            self.get_logger().warning(f'{name}/silhouette: {e}')
+        if len(entry['masks']) == len(self.rig.cameras):
+            # Complete: track it, and every older pending frame first (with what they have).
+            for s in sorted(k for k in self.pending if k <= stamp):
+                self._process(s)
+
+    def _on_timer(self):
+        now = time.monotonic()
+        for s in sorted(self.pending):
+            if now - self.pending[s]['t'] >= self.timeout:
+                self._process(s)
+            else:
+                break
+
+    # -------------------------------------------------------------- outputs
+    def _process(self, stamp):
+        entry = self.pending.pop(stamp)
+        t0 = time.perf_counter()
+        masks = {c.name: entry['masks'].get(c.name) for c in self.rig.cameras}
+        result = self.tracker.track(masks, stamp)
+        header = entry['header']
+        header.frame_id = self.rig.frame_id
+        self.pub_joints.publish(joint_state_msg(result.theta, header))
+        self.pub_root.publish(pose_msg(result.M_root, header))
+        mesh, marker = cloth_msgs(result, self.subject.garment.type, header)
+        self.pub_mesh.publish(mesh)
+        self.pub_marker.publish(marker)
+        if self.publish_priors:
+            for name, prior in self.tracker.predict_priors().items():
+                self.pub_prior[name].publish(mask_to_image(
+                    prior, header, self.rig.camera(name).frame_id))
+        status = TrackingStatus()
+        status.header = header
+        status.frame_index = int(result.frame_index)
+        status.iterations = int(result.iterations)
+        status.cameras = list(result.cameras)
+        status.contour_residual_px = [float(r) for r in result.residual_px]
+        status.converged = bool(result.converged)
+        status.processing_time_ms = float((time.perf_counter() - t0) * 1000.0)
+        status.outcome = int(result.outcome)
+        missing = [c.name for c in self.rig.cameras if entry['masks'].get(c.name) is None
+                   and not any(e.startswith(c.name + '/') for e in entry['errors'])]
+        reason = result.reason
+        extra = entry['errors'] + ([f'missing cameras: {", ".join(missing)}'] if missing else [])
+        if extra:
+            reason = '; '.join([r for r in [reason] if r] + extra)
+            if status.outcome == TrackingStatus.OUTCOME_OK:
+                status.outcome = TrackingStatus.OUTCOME_DOUBTFUL
+        status.reason = reason if status.outcome != TrackingStatus.OUTCOME_OK else ''
+        status.defects = int(self.tracker.defects)
+        self.pub_status.publish(status)
+        self.last_done = stamp
+        self.frames += 1
+
+
+def main(args=None):
+    """Run the tracker node."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TrackerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ContractError as e:
+        print(f'tracker: {e}')
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

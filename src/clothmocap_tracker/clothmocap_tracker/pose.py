@@ -1,0 +1,377 @@
+"""Linearized point-line pose estimation for the kinematic chain (paper equations 4 and 5).
+
+A model point ``X`` on segment ``s`` must lie on its image ray ``L = (n, m)``::
+
+    (exp(theta xi^) exp(theta_1 xi_1^) ... exp(theta_k xi_k^) X)_3x1 x n - m = 0
+
+Linearized around the current estimate, the point moves by::
+
+    delta = omega x (X - c) + v + sum_j dtheta_j w_j' x (X - q_j')
+
+with the root twist ``(omega, v)`` (about the centre ``c``) and each joint ``j`` on the point's
+chain a zero-pitch twist with world axis ``w_j'`` through ``q_j'`` (the joint's twist mapped to
+the current configuration by the adjoint of the transform preceding it).  With
+``r = X x n - m`` the constraint becomes ``n x delta = r`` (three rows per correspondence), and one
+weighted least-squares system gives the root twist and all joint angles together.  The update
+is applied with the exponential map and the joint limits are enforced by an active set.
+"""
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from clothmocap_core import kinematics as kin
+
+N_ROOT = 6
+N_PARAMS = N_ROOT + kin.N_JOINTS
+
+#: Offset added to the segment index of garment points: a cloth point hanging from segment
+#: ``s`` has the code ``CLOTH + s``.
+CLOTH = len(kin.SEGMENTS)
+#: Joints that do not move the cloth hanging from their segment in the linearization: turning
+#: a thigh about its own axis (hip rotation) or a foot does not turn the garment around it.
+CLOTH_EXCLUDED = tuple(i for i, n in enumerate(kin.JOINT_NAMES)
+                       if n.endswith('hip_rotation') or 'ankle' in n)
+
+#: chain_mask[s, j] is True when joint j moves the points of segment code s (body segments,
+#: then garment points by the segment they hang from).
+CHAIN_MASK = np.zeros((2 * len(kin.SEGMENTS), kin.N_JOINTS), dtype=bool)
+for _s, _chain in enumerate(kin.SEGMENT_CHAIN):
+    CHAIN_MASK[_s, list(_chain)] = True
+    CHAIN_MASK[CLOTH + _s, [j for j in _chain if j not in CLOTH_EXCLUDED]] = True
+
+
+def _exp_zero_pitch(w, q, theta):
+    """Return ``exp(theta xi^)`` of the zero-pitch twist with unit axis ``w`` through ``q``."""
+    x, y, z = w
+    c, s = math.cos(theta), math.sin(theta)
+    C = 1.0 - c
+    R = np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                  [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                  [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+    E = np.eye(4)
+    E[:3, :3] = R
+    E[:3, 3] = q - R @ q
+    return E
+
+
+def world_joint_axes(M_root, theta, twists):
+    """Return every joint's axis in the current world configuration.
+
+    Parameters
+    ----------
+    M_root : (4, 4) float
+    theta : (N_JOINTS,) float
+    twists : (N_JOINTS, 6) float
+        Rest-pose zero-pitch twists ``(w, -w x q)``.
+
+    Returns
+    -------
+    w : (N_JOINTS, 3) float64
+        Unit world axes ``w_j'``.
+    q : (N_JOINTS, 3) float64
+        A world point on each axis ``q_j'``.
+    T : (7, 4, 4) float64
+        Segment transforms (forward kinematics, as ``kinematics.segment_transforms``).
+    """
+    T = np.empty((len(kin.SEGMENTS), 4, 4))
+    w = np.empty((kin.N_JOINTS, 3))
+    q = np.empty((kin.N_JOINTS, 3))
+    M_root = np.asarray(M_root, dtype=np.float64)
+    for s in range(len(kin.SEGMENTS)):
+        parent = kin.SEGMENT_PARENT[s]
+        A = M_root if parent < 0 else T[parent]
+        for j in kin.SEGMENT_JOINTS[s]:
+            wj = twists[j, :3] / np.linalg.norm(twists[j, :3])
+            v = twists[j, 3:]
+            qj = np.array([wj[1] * v[2] - wj[2] * v[1], wj[2] * v[0] - wj[0] * v[2],
+                           wj[0] * v[1] - wj[1] * v[0]])   # axis point nearest the origin
+            w[j] = A[:3, :3] @ wj
+            q[j] = A[:3, :3] @ qj + A[:3, 3]
+            A = A @ _exp_zero_pitch(wj, qj, float(theta[j]))
+        T[s] = A
+    return w, q, T
+
+
+def _cross(a, b):
+    """Return ``a x b`` along the last axis (broadcasting, without np.cross's overhead)."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def jacobian(X, segment, n, w_axes, q_axes, center):
+    """Return the linearized point-line rows ``A`` with ``A @ dx = n x delta``.
+
+    Parameters
+    ----------
+    X : (k, 3) float
+        Model points (world).
+    segment : (k,) int
+    n : (k, 3) float
+        Line directions.
+    w_axes, q_axes : (N_JOINTS, 3) float
+        From :func:`world_joint_axes`.
+    center : (3,) float
+        Centre of the root rotation.
+
+    Returns
+    -------
+    (k, 3, N_PARAMS) float64
+        Parameter order: ``omega (3), v (3), dtheta (N_JOINTS)``.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    n = np.asarray(n, dtype=np.float64)
+    k = len(X)
+    A = np.empty((k, 3, N_PARAMS))
+    d = X - center
+    # n x (omega x d) = (n . d) omega - d (n . omega)
+    nd = np.einsum('ki,ki->k', n, d)
+    A[:, :, 0:3] = -d[:, :, None] * n[:, None, :]
+    A[:, 0, 0] += nd
+    A[:, 1, 1] += nd
+    A[:, 2, 2] += nd
+    # n x v = hat(n) v
+    A[:, 0, 3], A[:, 0, 4], A[:, 0, 5] = 0.0, -n[:, 2], n[:, 1]
+    A[:, 1, 3], A[:, 1, 4], A[:, 1, 5] = n[:, 2], 0.0, -n[:, 0]
+    A[:, 2, 3], A[:, 2, 4], A[:, 2, 5] = -n[:, 1], n[:, 0], 0.0
+    # n x (w_j' x (X - q_j')) for the joints on the point's chain
+    cols = _cross(n[:, None, :], _cross(w_axes[None, :, :], X[:, None, :] - q_axes[None]))
+    cols *= CHAIN_MASK[segment][..., None]
+    A[:, :, N_ROOT:] = cols.transpose(0, 2, 1)
+    return A
+
+
+def point_jacobian(X, segment, w_axes, q_axes, center):
+    """Return ``G`` with ``delta = G @ dx``: the linearized motion of the points themselves.
+
+    Parameters are as for :func:`jacobian`.
+
+    Returns
+    -------
+    (k, 3, N_PARAMS) float64
+    """
+    X = np.asarray(X, dtype=np.float64)
+    G = np.zeros((len(X), 3, N_PARAMS))
+    d = X - center
+    G[:, 0, 1], G[:, 0, 2] = d[:, 2], -d[:, 1]
+    G[:, 1, 0], G[:, 1, 2] = -d[:, 2], d[:, 0]
+    G[:, 2, 0], G[:, 2, 1] = d[:, 1], -d[:, 0]
+    G[:, 0, 3] = G[:, 1, 4] = G[:, 2, 5] = 1.0
+    cols = _cross(w_axes[None, :, :], X[:, None, :] - q_axes[None])
+    cols *= CHAIN_MASK[segment][..., None]
+    G[:, :, N_ROOT:] = cols.transpose(0, 2, 1)
+    return G
+
+
+def floor_terms(X, segment, M_root, theta, twists, center, floor_z=0.0, weight=1.0,
+                axes=None):
+    """Return normal-equation terms keeping model points above the floor.
+
+    A point below ``floor_z`` gets the residual ``floor_z - z`` on its vertical motion (a
+    one-sided constraint: points above the floor add nothing).
+
+    Returns
+    -------
+    H : (N_PARAMS, N_PARAMS) float64
+    g : (N_PARAMS,) float64
+    n_below : int
+    """
+    X = np.asarray(X, dtype=np.float64)
+    below = X[:, 2] < floor_z
+    H = np.zeros((N_PARAMS, N_PARAMS))
+    g = np.zeros(N_PARAMS)
+    k = int(below.sum())
+    if k == 0:
+        return H, g, 0
+    if axes is None:
+        w_axes, q_axes, _ = world_joint_axes(M_root, theta, twists)
+    else:
+        w_axes, q_axes = axes
+    rows = point_jacobian(X[below], segment[below], w_axes, q_axes, center)[:, 2, :]
+    r = floor_z - X[below, 2]
+    wt = weight / max(k, 8)
+    H = wt * rows.T @ rows
+    g = wt * rows.T @ r
+    return H, g, k
+
+
+def residual(X, n, m):
+    """Return the point-line residuals ``r = X x n - m``, (k, 3); ``|r|`` is the distance."""
+    return _cross(np.asarray(X, dtype=np.float64), n) - m
+
+
+@dataclass
+class SolveParams:
+    """Parameters of one linearized solve.
+
+    Attributes
+    ----------
+    damping : float
+        Levenberg-Marquardt damping relative to the diagonal.
+    huber_scale : float
+        Huber threshold as a multiple of the median point-line distance.
+    huber_min : float
+        Lower bound of the Huber threshold, m.
+    prior_weight : (N_JOINTS,) float or float
+        Weight of the soft prior pulling the joint angles toward the prediction (m^2/rad^2).
+    root_prior_weight : float
+        Weight of the prior on the root twist (m^2 per rad^2 and per m^2).
+    max_rotation_step : float
+        Largest joint or root rotation per iteration, rad.
+    max_translation_step : float
+        Largest root translation per iteration, m.
+    neutral_weight : (N_JOINTS,) float or float
+        Weight of a prior pulling joint angles toward 0 (the rest pose), m^2/rad^2: for
+        joints the silhouettes barely observe (hip rotation of a straight leg under a skirt).
+    tangent_weight : float
+        Weight of the residual component along the image contour relative to the component
+        across it (1: the plain point-line distance; closest-point pairs slide along the
+        contour, so their along-contour residual is mostly matching error).
+    """
+
+    damping: float = 1e-3
+    huber_scale: float = 2.0
+    huber_min: float = 0.004
+    prior_weight: float = 2e-4
+    root_prior_weight: float = 1e-4
+    max_rotation_step: float = 0.35
+    max_translation_step: float = 0.15
+    tangent_weight: float = 0.1
+    neutral_weight: object = 0.0
+
+
+def normal_equations(corr, M_root, theta, twists, center, params=SolveParams(), axes=None):
+    """Build the robustly weighted normal equations of the point-line constraints.
+
+    ``axes = (w, q)`` from :func:`world_joint_axes` may be passed to avoid recomputing them.
+
+    Returns
+    -------
+    H : (N_PARAMS, N_PARAMS) float64
+    g : (N_PARAMS,) float64
+    cost : float
+        Weighted mean squared point-line distance, m^2.
+    """
+    if axes is None:
+        w_axes, q_axes, _ = world_joint_axes(M_root, theta, twists)
+    else:
+        w_axes, q_axes = axes
+    A = jacobian(corr.points, corr.segment, corr.n, w_axes, q_axes, center)
+    r = residual(corr.points, corr.n, corr.m)
+    dist = np.linalg.norm(r, axis=1)
+    delta = max(params.huber_scale * float(np.median(dist)) if len(dist) else 0.0,
+                params.huber_min)
+    robust = np.where(dist <= delta, 1.0, delta / np.maximum(dist, 1e-12))
+    wt = corr.weight * robust
+    a = getattr(corr, 'a', None)
+    if a is None or params.tangent_weight >= 1.0:
+        A2 = A.reshape(-1, N_PARAMS)
+        w3 = np.repeat(wt, 3)
+        rr = r.reshape(-1)
+    else:
+        # Rows in the basis (a x n, a, n) of the residual space: a displacement across the
+        # image contour shows along a x n, one along the contour along a, and n x delta has no
+        # component along n.  The along-contour row gets the smaller tangent weight.
+        b1 = _cross(a, corr.n)
+        A2 = np.concatenate([np.einsum('ki,kip->kp', b1, A), np.einsum('ki,kip->kp', a, A)])
+        rr = np.concatenate([np.sum(b1 * r, axis=1), np.sum(a * r, axis=1)])
+        w3 = np.concatenate([wt, wt * params.tangent_weight])
+    Aw = A2 * w3[:, None]
+    H = Aw.T @ A2
+    g = Aw.T @ rr
+    cost = float(np.sum(wt * dist ** 2) / max(np.sum(wt), 1e-300))
+    return H, g, cost
+
+
+def solve_step(H, g, theta, lower, upper, theta_prior=None, params=SolveParams(),
+               locked=None):
+    """Solve the damped system for the parameter update, respecting joint limits.
+
+    Parameters
+    ----------
+    H, g : from :func:`normal_equations`
+    theta : (N_JOINTS,) float
+        Current joint angles.
+    lower, upper : (N_JOINTS,) float
+        Joint limits, rad.
+    theta_prior : (N_JOINTS,) float, optional
+        Predicted joint angles the soft prior pulls toward.
+    locked : (N_JOINTS,) bool, optional
+        Joints held at their current value.
+
+    Returns
+    -------
+    dx : (N_PARAMS,) float64
+        ``(omega, v, dtheta)``; ``theta + dtheta`` lies within the limits.
+    """
+    H = H.copy()
+    g = g.copy()
+    pw = np.broadcast_to(np.asarray(params.prior_weight, dtype=np.float64), (kin.N_JOINTS,))
+    idx = np.arange(N_ROOT, N_PARAMS)
+    H[idx, idx] += pw
+    if theta_prior is not None:
+        g[N_ROOT:] += pw * (theta_prior - theta)
+    nw = np.broadcast_to(np.asarray(params.neutral_weight, dtype=np.float64), (kin.N_JOINTS,))
+    H[idx, idx] += nw
+    g[N_ROOT:] -= nw * theta
+    H[np.arange(N_ROOT), np.arange(N_ROOT)] += params.root_prior_weight
+    H[np.diag_indices(N_PARAMS)] *= 1.0 + params.damping
+    lo = lower - theta
+    hi = upper - theta
+    fixed = np.zeros(N_PARAMS, dtype=bool)
+    value = np.zeros(N_PARAMS)
+    if locked is not None:
+        fixed[N_ROOT:] = locked
+    dx = np.zeros(N_PARAMS)
+    for _ in range(kin.N_JOINTS + 1):
+        free = ~fixed
+        rhs = g[free] - H[np.ix_(free, fixed)] @ value[fixed]
+        try:
+            sol = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        except np.linalg.LinAlgError:
+            sol = np.linalg.lstsq(H[np.ix_(free, free)], rhs, rcond=None)[0]
+        dx = value.copy()
+        dx[free] = sol
+        dth = dx[N_ROOT:]
+        below = (dth < lo - 1e-12) & ~fixed[N_ROOT:]
+        above = (dth > hi + 1e-12) & ~fixed[N_ROOT:]
+        if not (below.any() or above.any()):
+            break
+        # Fix the most violating joints at their bound and re-solve the rest.
+        viol = np.where(below, lo - dth, 0.0) + np.where(above, dth - hi, 0.0)
+        j = int(np.argmax(viol))
+        fixed[N_ROOT + j] = True
+        value[N_ROOT + j] = lo[j] if below[j] else hi[j]
+    dx[N_ROOT:] = np.clip(dx[N_ROOT:], lo, hi)
+    return _limit_step(dx, lo, hi, params)
+
+
+def _limit_step(dx, lo, hi, params):
+    rot = max(np.linalg.norm(dx[:3]), np.abs(dx[N_ROOT:]).max(initial=0.0))
+    tr = np.linalg.norm(dx[3:6])
+    s = min(1.0, params.max_rotation_step / max(rot, 1e-12),
+            params.max_translation_step / max(tr, 1e-12))
+    return dx * s
+
+
+def apply_step(M_root, theta, dx, center):
+    """Apply the update with the exponential map.
+
+    ``M_root' = exp(xi^) M_root`` with the world twist ``xi = (omega, v - omega x c)`` (the
+    rotation is about ``c``) and ``theta' = theta + dtheta``.
+
+    Returns
+    -------
+    M_root : (4, 4) float64
+    theta : (N_JOINTS,) float64
+    """
+    omega, v = dx[:3], dx[3:6]
+    xi = np.concatenate([omega, v - np.cross(omega, center)])
+    return kin.twist_exp(xi) @ M_root, theta + dx[N_ROOT:]
+
+
+def root_center(subject, M_root):
+    """Return the world position of the pelvis joint centre (the root rotation centre)."""
+    return M_root[:3, :3] @ np.asarray(subject.joints['pelvis']) + M_root[:3, 3]

@@ -1,0 +1,586 @@
+"""The per-frame tracking loop of the paper's Fig. 5.
+
+For each frame: silhouettes (given, from the segmentation) -> registration of legs and cloth
+(segmentation and wind constant) -> cloth draping -> optimisation of the wind parameters by
+sampling (segmentation and pose constant) -> repeated until steady.  Each frame starts from the
+previous one with a damped constant-velocity prediction; joint limits are respected.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+import math
+import time
+
+import cv2
+import numpy as np
+
+from clothmocap_core import kinematics as kin
+
+from . import init as initmod
+from . import pose as posemod
+from .correspondences import camera_correspondences, concat, image_contour, model_residual_px
+from .projection import project_model, working_model
+
+OUTCOME_OK = 0
+OUTCOME_DOUBTFUL = 1
+OUTCOME_REINITIALIZED = 2
+OUTCOME_FAILED = 3
+OUTCOME_DEFECT = 4
+
+
+@dataclass
+class TrackerParams:
+    """Parameters of the tracker (distances in full-resolution pixels unless stated).
+
+    Attributes
+    ----------
+    scale : float
+        Working resolution of registration relative to the camera images.
+    max_faces : int
+        Triangle budget of the decimated working model of the subject mesh.
+    iterations : int
+        Registration iterations per pass (fresh correspondences each).
+    first_iterations : int
+        Registration iterations after (re-)initialization.
+    passes : int
+        Registration -> draping -> wind passes per frame when a garment is modelled.
+    tolerance : float
+        Convergence: largest joint / root rotation update, rad.
+    translation_tolerance : float
+        Convergence: largest root translation update, m.
+    max_match_px : float
+        Correspondences farther apart are dropped.
+    both_directions : bool
+        Use image -> model correspondences too.
+    prediction_damping : float
+        Constant-velocity prediction factor (0 = none, 1 = full velocity).
+    use_cloth : bool
+        Model the garment (False: ablation, the body alone is fitted to the silhouette).
+    wind_samples : int
+        Wind candidates tried per pass (0 disables the wind search).
+    wind_forces : tuple of float
+        Wind forces sampled, rad.
+    wind_scale : float
+        Resolution of the silhouette mismatch images of the wind search.
+    drape_iterations : int or None
+        Draping iterations per frame (None: the draping module's default).
+    camera_outlier_iou : float
+        A camera whose silhouette overlaps the predicted model by less than this, while the
+        median camera overlaps by more than ``2 x`` this, is dropped for the frame.
+    doubt_residual_px : float
+        Mean contour residual above which a frame is flagged doubtful.
+    lost_iou : float
+        Median IoU below which the track is considered lost and re-initialized.
+    floor_weight : float
+        Weight of the floor constraint on foot points below z = 0, relative to one camera.
+    cloth_weight : float
+        Weight of the correspondences on garment points relative to body points.
+    hip_rotation_neutral : float
+        Weight of the prior pulling hip rotation toward 0 (poorly observed under a garment).
+    camera_sigma_px : float
+        Scale of the per-camera Cauchy weight on the median correspondence distance, px
+        (0 disables it).
+    init_prior_weight : float
+        Prior weight pulling the joints toward the rest pose while initializing.
+    limits_deg : dict
+        Joint kind -> (lower, upper) degrees (defaults: anatomical).
+    solve : pose.SolveParams
+    init : init.InitParams
+    """
+
+    scale: float = 0.5
+    max_faces: int = 4000
+    iterations: int = 8
+    first_iterations: int = 30
+    passes: int = 2
+    tolerance: float = 2e-3
+    translation_tolerance: float = 5e-4
+    max_match_px: float = 30.0
+    both_directions: bool = True
+    prediction_damping: float = 0.7
+    use_cloth: bool = True
+    wind_samples: int = 4
+    wind_forces: tuple = (0.2,)
+    wind_scale: float = 0.25
+    drape_iterations: int = None
+    camera_outlier_iou: float = 0.3
+    doubt_residual_px: float = 6.0
+    lost_iou: float = 0.25
+    floor_weight: float = 0.5
+    cloth_weight: float = 0.25
+    hip_rotation_neutral: float = 1e-3
+    camera_sigma_px: float = 6.0
+    init_prior_weight: float = 0.02
+    limits_deg: dict = field(default_factory=dict)
+    solve: posemod.SolveParams = field(default_factory=posemod.SolveParams)
+    init: initmod.InitParams = field(default_factory=initmod.InitParams)
+
+
+@dataclass
+class FrameResult:
+    """The tracker's output for one frame.
+
+    Attributes
+    ----------
+    stamp_ns : int
+    frame_index : int
+    M_root : (4, 4) float64
+        Root pose (model -> world).
+    theta : (N_JOINTS,) float64
+        Joint angles, rad, contract order.
+    cloth : ClothState or None
+        The draped garment (world frame).
+    wind : Wind or None
+    iterations : int
+    cameras : list of str
+        Cameras used.
+    residual_px : list of float
+        Mean contour residual per used camera, px.
+    converged : bool
+    outcome : int
+        One of the ``OUTCOME_*`` constants.
+    reason : str
+    dropped : list of str
+        Cameras present but dropped as outliers.
+    timings : dict
+        Stage -> seconds.
+    """
+
+    stamp_ns: int
+    frame_index: int
+    M_root: np.ndarray
+    theta: np.ndarray
+    cloth: object = None
+    wind: object = None
+    iterations: int = 0
+    cameras: list = field(default_factory=list)
+    residual_px: list = field(default_factory=list)
+    converged: bool = False
+    outcome: int = OUTCOME_OK
+    reason: str = ''
+    dropped: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+
+def _load_cloth():
+    try:
+        from . import body, draping, wind
+    except ImportError:
+        return None
+    return body, draping, wind
+
+
+class Tracker:
+    """Silhouette-based pose tracker of a clothed lower body.
+
+    Parameters
+    ----------
+    rig : clothmocap_core.rig.Rig
+    subject : clothmocap_core.subject.Subject
+    params : TrackerParams
+    """
+
+    def __init__(self, rig, subject, params=None):
+        self.rig = rig
+        self.params = dataclasses.replace(params or TrackerParams())
+        self.full_subject = subject
+        # The working model: a decimated copy of the subject mesh (same joints and twists).
+        self.subject = working_model(subject, self.params.max_faces)
+        self.lower, self.upper = kin.joint_limits(self.params.limits_deg)
+        if self.params.hip_rotation_neutral > 0:
+            nw = np.array([self.params.hip_rotation_neutral if n.endswith('hip_rotation')
+                           else 0.0 for n in kin.JOINT_NAMES])
+            self.params.solve = dataclasses.replace(self.params.solve, neutral_weight=nw)
+        # Vertices of the feet (the floor keeps them from sinking into shadows).
+        self.segment_index = [np.nonzero(self.subject.segment == s)[0]
+                              for s in range(len(kin.SEGMENTS))]
+        feet = np.isin(self.subject.segment, (kin.LEFT_FOOT, kin.RIGHT_FOOT))
+        self.sole_index = np.nonzero(feet)[0]
+        self.garment = None
+        self.body_surface = None
+        self.wind_api = None
+        if self.params.use_cloth and subject.garment.type != 'none':
+            mods = _load_cloth()
+            if mods is None:
+                raise RuntimeError('garment modelling needs clothmocap_tracker.draping, .body '
+                                   'and .wind')
+            body, draping, wind = mods
+            self.body_surface = body.BodySurface(self.subject)
+            self.garment = draping.KinematicGarment(self.subject)
+            self.wind_api = wind
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, initial=None):
+        """Forget the track; ``initial = (M_root, theta)`` overrides automatic initialization."""
+        self.frame_index = 0
+        self.defects = 0
+        self.history = []          # [(M_root, theta)] of the last frames
+        self.cloth = None
+        self.wind = None
+        self.initial = None
+        if initial is not None:
+            M, th = initial
+            self.initial = (np.asarray(M, dtype=np.float64).copy(),
+                            np.clip(np.asarray(th, dtype=np.float64), self.lower, self.upper))
+        self.last = None
+
+    @property
+    def initialized(self):
+        """Return True once a pose is being tracked."""
+        return bool(self.history)
+
+    # ------------------------------------------------------------------ model
+    def _transforms(self, M_root, theta):
+        return posemod.world_joint_axes(M_root, theta, self.subject.twists)[2]
+
+    def _model(self, M_root, theta, cloth, T=None):
+        """Return posed (vertices, faces, vertex segment) of body plus garment."""
+        if T is None:
+            T = self._transforms(M_root, theta)
+        V = np.empty_like(self.subject.vertices)
+        for s, idx in enumerate(self.segment_index):
+            V[idx] = self.subject.vertices[idx] @ T[s, :3, :3].T + T[s, :3, 3]
+        F, S = self.subject.faces, self.subject.segment
+        if cloth is not None and len(cloth.vertices):
+            F = np.concatenate([F, np.asarray(cloth.faces) + len(V)])
+            S = np.concatenate([S, np.asarray(cloth.segment) + posemod.CLOTH])
+            V = np.concatenate([V, cloth.vertices])
+        return V, F, S
+
+    def _carry(self, cloth, T_old, T_new):
+        if cloth is None:
+            return None
+        return self.garment.carry(cloth, T_old, T_new)
+
+    def _register(self, M, th, cloth, contours, n_iter, theta_prior, record=None, solve=None):
+        """Iterate correspondences + linearized solve; return the new estimate.
+
+        Returns
+        -------
+        M, th, cloth, iterations, converged, views (last)
+        """
+        p = self.params
+        converged = False
+        it = 0
+        views = {}
+        for it in range(1, n_iter + 1):
+            w_axes, q_axes, T = posemod.world_joint_axes(M, th, self.subject.twists)
+            V, F, S = self._model(M, th, cloth, T)
+            parts = []
+            views = {}
+            for ci, (cam, cont) in contours.items():
+                view = project_model(cam, V, F, S, p.scale)
+                views[ci] = view
+                part = camera_correspondences(view, cont, ci, p.both_directions,
+                                              p.max_match_px * p.scale)
+                if len(part) and p.cloth_weight != 1.0:
+                    part.weight = np.where(part.segment >= posemod.CLOTH,
+                                           part.weight * p.cloth_weight, part.weight)
+                if len(part) and p.camera_sigma_px > 0:
+                    # A camera that disagrees with the model everywhere (bad segmentation)
+                    # counts less: Cauchy weight of its median pair distance.
+                    med = float(np.median(part.pixel_distance)) / p.scale
+                    part.weight *= 1.0 / (1.0 + (med / p.camera_sigma_px) ** 2)
+                parts.append(part)
+            corr = concat(parts)
+            if len(corr) < 12:
+                break
+            c = posemod.root_center(self.subject, M)
+            H, g, cost = posemod.normal_equations(corr, M, th, self.subject.twists, c,
+                                                  solve or p.solve, axes=(w_axes, q_axes))
+            if p.floor_weight > 0:
+                Vs = V[self.sole_index]
+                Hf, gf, _ = posemod.floor_terms(Vs, self.subject.segment[self.sole_index], M,
+                                                th, self.subject.twists, c, 0.0,
+                                                p.floor_weight * len(contours),
+                                                axes=(w_axes, q_axes))
+                H += Hf
+                g += gf
+            dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
+                                    solve or p.solve)
+            M, th = posemod.apply_step(M, th, dx, c)
+            th = np.clip(th, self.lower, self.upper)
+            if cloth is not None:
+                cloth = self._carry(cloth, T, self._transforms(M, th))
+            if record is not None:
+                record.append(cost)
+            step = max(np.abs(dx[:3]).max(), np.abs(dx[6:]).max(),
+                       np.abs(dx[3:6]).max() * p.tolerance / p.translation_tolerance)
+            if step < p.tolerance:
+                converged = True
+                break
+        return M, th, cloth, it, converged, views
+
+    def _iou(self, view, cont):
+        a = view.mask > 0
+        b = cont.mask > 0
+        u = np.count_nonzero(a | b)
+        return np.count_nonzero(a & b) / u if u else 0.0
+
+    def _wind_images(self, M, th, contours):
+        """Return per camera (image silhouette, body mask) at the wind scale."""
+        scale = self.params.wind_scale
+        V, F, S = self._model(M, th, None)
+        out = {}
+        for ci, (cam, cont) in contours.items():
+            body = project_model(cam, V, F, S, scale, with_contour=False).mask > 0
+            h, w = body.shape
+            image = cv2.resize(cont.mask, (w, h), interpolation=cv2.INTER_AREA) >= 128
+            out[ci] = (cam, image, body)
+        return out
+
+    def _mismatch(self, images, cloth):
+        """Return the silhouette mismatch (XOR pixel count summed over cameras)."""
+        scale = self.params.wind_scale
+        total = 0
+        for ci, (cam, image, body) in images.items():
+            model = body
+            if cloth is not None and len(cloth.vertices):
+                model = body | (project_model(cam, cloth.vertices, cloth.faces, cloth.segment,
+                                              scale, with_contour=False).mask > 0)
+            total += np.count_nonzero(model ^ image)
+        return total
+
+    def _drape(self, M, th, cloth, contours, with_wind=True):
+        """Drape the garment at the pose and choose the wind by sampling; return cloth, wind."""
+        p = self.params
+        T = self._transforms(M, th)
+        self.body_surface.update(T)
+        wind = self.wind
+        cloth = self.garment.drape(T, self.body_surface, previous=cloth, wind=None,
+                                   iterations=p.drape_iterations)
+        if p.wind_samples <= 0 or not with_wind:
+            if wind is not None and wind.force > 0:
+                cloth = self.wind_api.apply_wind(cloth, wind, self.body_surface)
+            return cloth, wind
+        images = self._wind_images(M, th, contours)
+        best = (self._mismatch(images, cloth), cloth, None)
+        candidates = list(self.wind_api.wind_samples(n_directions=p.wind_samples,
+                                                     forces=tuple(p.wind_forces), calm=False))
+        if wind is not None and wind.force > 0:
+            candidates = [wind] + candidates
+        for cand in candidates:
+            state = self.wind_api.apply_wind(cloth, cand, self.body_surface)
+            score = self._mismatch(images, state)
+            if score < best[0]:
+                best = (score, state, cand)
+        return best[1], best[2]
+
+    # ------------------------------------------------------------------ frames
+    def _prediction(self):
+        M, th = self.history[-1]
+        if len(self.history) < 2 or self.params.prediction_damping <= 0:
+            return M.copy(), th.copy()
+        M0, th0 = self.history[-2]
+        a = self.params.prediction_damping
+        thp = np.clip(th + a * (th - th0), self.lower, self.upper)
+        r = kin.log_rotation(M[:3, :3] @ M0[:3, :3].T) * a
+        pel = np.asarray(self.subject.joints['pelvis'])
+        c = M[:3, :3] @ pel + M[:3, 3]
+        c0 = M0[:3, :3] @ pel + M0[:3, 3]
+        R = kin.rodrigues(r, 1.0) @ M[:3, :3]
+        cp = c + a * (c - c0)
+        return kin.pose_from_rt(R, cp - R @ pel), thp
+
+    def _validate(self, silhouettes):
+        """Return ({camera index: mask}, [defect reasons])."""
+        good, bad = {}, []
+        for ci, cam in enumerate(self.rig.cameras):
+            mask = silhouettes.get(cam.name)
+            if mask is None:
+                continue
+            mask = np.asarray(mask)
+            if mask.shape != (cam.height, cam.width):
+                bad.append(f'{cam.name}: silhouette {mask.shape[1]}x{mask.shape[0]}, expected '
+                           f'{cam.width}x{cam.height}')
+                continue
+            if not np.any(mask):
+                bad.append(f'{cam.name}: empty silhouette')
+                continue
+            good[ci] = mask
+        return good, bad
+
+    def track(self, silhouettes, stamp_ns=0):
+        """Track one frame.
+
+        Parameters
+        ----------
+        silhouettes : dict
+            Camera name -> (h, w) uint8 mask (nonzero = person) or None (camera missing).
+        stamp_ns : int
+
+        Returns
+        -------
+        FrameResult
+            Always with a finite pose (the best estimate); doubt or failure in ``outcome``.
+        """
+        t0 = time.perf_counter()
+        p = self.params
+        timings = {}
+        masks, bad = self._validate(silhouettes)
+        reasons = list(bad)
+        index = self.frame_index
+        self.frame_index += 1
+        contours = {ci: (self.rig.cameras[ci], image_contour(self.rig.cameras[ci], m, p.scale))
+                    for ci, m in masks.items()}
+        timings['contours'] = time.perf_counter() - t0
+        if not contours:
+            return self._no_track(stamp_ns, index, t0, 'no usable camera silhouette'
+                                  + (': ' + '; '.join(reasons) if reasons else ''))
+        outcome = OUTCOME_OK
+        cloth = self.cloth
+        total_iter = 0
+        if not self.initialized:
+            t1 = time.perf_counter()
+            M, th, cloth, ok = self._initialize({self.rig.cameras[ci].name: m
+                                                 for ci, m in masks.items()}, contours)
+            timings['init'] = time.perf_counter() - t1
+            if not ok:
+                return self._no_track(stamp_ns, index, t0, 'initialization failed: no visual '
+                                      'hull from the silhouettes')
+            theta_prior = None
+            total_iter += p.first_iterations
+            reasons.append('initialized from the standing start' if self.initial is None
+                           else 'initialized from the given pose')
+            outcome = OUTCOME_REINITIALIZED if index > 0 else OUTCOME_OK
+        else:
+            M, th = self._prediction()
+            theta_prior = th.copy()
+            if cloth is not None:
+                cloth = self._carry(cloth, self._transforms(*self.history[-1]),
+                                    self._transforms(M, th))
+        # Drop cameras whose silhouette disagrees with the prediction while the others agree.
+        dropped = []
+        if len(contours) >= 3:
+            V, F, S = self._model(M, th, cloth)
+            ious = {ci: self._iou(project_model(cam, V, F, S, p.scale, with_contour=False),
+                                  cont) for ci, (cam, cont) in contours.items()}
+            med = float(np.median(list(ious.values())))
+            if med > 2 * p.camera_outlier_iou:
+                for ci, v in ious.items():
+                    if v < p.camera_outlier_iou and len(contours) - len(dropped) > 2:
+                        dropped.append(ci)
+            elif med < p.lost_iou and self.initialized:
+                reasons.append(f'track lost (median IoU {med:.2f})')
+        for ci in dropped:
+            reasons.append(f'{self.rig.cameras[ci].name}: silhouette outlier, dropped')
+            contours.pop(ci)
+        t1 = time.perf_counter()
+        converged = False
+        views = {}
+        n_pass = p.passes if self.garment is not None else 1
+        for k in range(n_pass):
+            M, th, cloth, it, converged, views = self._register(
+                M, th, cloth, contours, p.iterations, theta_prior)
+            total_iter += it
+            if self.garment is not None:
+                t2 = time.perf_counter()
+                cloth, self.wind = self._drape(M, th, cloth, contours,
+                                               with_wind=(k == n_pass - 1))
+                timings['drape'] = timings.get('drape', 0.0) + time.perf_counter() - t2
+        if self.garment is not None:
+            # Final residuals with the draped cloth (one more correspondence pass).
+            M, th, cloth, it, conv2, views = self._register(M, th, cloth, contours, 1,
+                                                            theta_prior)
+            total_iter += it
+        timings['register'] = time.perf_counter() - t1 - timings.get('drape', 0.0)
+        residual = [model_residual_px(views[ci], contours[ci][1], p.scale)
+                    if ci in views else float('nan') for ci in contours]
+        finite = [r for r in residual if math.isfinite(r)]
+        if not converged and outcome == OUTCOME_OK:
+            outcome = OUTCOME_DOUBTFUL
+            reasons.append('not converged')
+        if finite and np.mean(finite) > p.doubt_residual_px and outcome == OUTCOME_OK:
+            outcome = OUTCOME_DOUBTFUL
+            reasons.append(f'mean contour residual {np.mean(finite):.1f} px')
+        if (dropped or bad) and outcome == OUTCOME_OK:
+            outcome = OUTCOME_DOUBTFUL
+        if not (np.all(np.isfinite(M)) and np.all(np.isfinite(th))):
+            return self._no_track(stamp_ns, index, t0, 'pose estimate not finite')
+        self.history = (self.history + [(M.copy(), th.copy())])[-3:]
+        self.cloth = cloth
+        timings['total'] = time.perf_counter() - t0
+        res = FrameResult(stamp_ns=stamp_ns, frame_index=index, M_root=M, theta=th, cloth=cloth,
+                          wind=self.wind, iterations=total_iter,
+                          cameras=[self.rig.cameras[ci].name for ci in contours],
+                          residual_px=residual, converged=converged, outcome=outcome,
+                          reason='; '.join(reasons) if outcome != OUTCOME_OK or reasons else '',
+                          dropped=[self.rig.cameras[ci].name for ci in dropped],
+                          timings=timings)
+        self.last = res
+        return res
+
+    def _initialize(self, masks_by_name, contours):
+        p = self.params
+        if self.initial is not None:
+            M, th = self.initial
+            cloth = self._initial_cloth(M, th, contours)
+            M, th, cloth, _, _, _ = self._register(M.copy(), th.copy(), cloth, contours,
+                                                   p.first_iterations, None)
+            return M, th, cloth, True
+
+        # The standing start is the rest pose: a strong prior keeps the joints near zero while
+        # the root is registered (bad first silhouettes cannot bend the legs).
+        solve = dataclasses.replace(p.solve, prior_weight=p.init_prior_weight)
+
+        def refine(M, th):
+            cloth = self._initial_cloth(M, th, contours)
+            M, th, _, _, _, _ = self._register(M, th, cloth, contours, p.first_iterations,
+                                               np.zeros(kin.N_JOINTS), solve=solve)
+            return M, th
+
+        M, th, info = initmod.initialize(self.rig, self.subject, masks_by_name, refine, p.init)
+        self.init_info = info
+        if M is None:
+            return None, None, None, False
+        cloth = self._initial_cloth(M, th, contours)
+        return M, th, cloth, True
+
+    def _initial_cloth(self, M, th, contours):
+        if self.garment is None:
+            return None
+        T = self._transforms(M, th)
+        self.body_surface.update(T)
+        state = self.garment.initial_state(T)
+        return self.garment.drape(T, self.body_surface, previous=state, wind=None)
+
+    def _no_track(self, stamp_ns, index, t0, reason):
+        """Return a FrameResult holding the best previous estimate (or the rest pose)."""
+        if self.history:
+            M, th = self.history[-1]
+            outcome = OUTCOME_FAILED
+        else:
+            M = initmod.rest_root(self.subject, 0.0, 0.0, 0.0)
+            th = np.zeros(kin.N_JOINTS)
+            outcome = OUTCOME_FAILED
+        if reason.startswith('no usable') or 'silhouette' in reason:
+            self.defects += 1
+            outcome = OUTCOME_DEFECT
+        res = FrameResult(stamp_ns=stamp_ns, frame_index=index, M_root=M.copy(),
+                          theta=th.copy(), cloth=self.cloth, wind=self.wind, outcome=outcome,
+                          reason=reason, timings={'total': time.perf_counter() - t0})
+        self.last = res
+        return res
+
+    def predict_priors(self, scale=1.0):
+        """Return the model silhouette predicted for the next frame per camera.
+
+        Returns
+        -------
+        dict
+            Camera name -> (h, w) uint8 (255 inside), full resolution unless ``scale``; empty
+            before the first tracked frame.
+        """
+        if not self.history:
+            return {}
+        M, th = self._prediction()
+        cloth = self.cloth
+        if cloth is not None:
+            cloth = self._carry(cloth, self._transforms(*self.history[-1]),
+                                self._transforms(M, th))
+        V, F, S = self._model(M, th, cloth)
+        out = {}
+        for cam in self.rig.cameras:
+            out[cam.name] = project_model(cam, V, F, S, scale, with_contour=False).mask
+        return out

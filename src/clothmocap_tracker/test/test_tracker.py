@@ -1,0 +1,177 @@
+"""Projection, correspondences, initialization and the tracking loop on synthetic silhouettes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from clothmocap_core import kinematics as kin
+from clothmocap_tracker import synthetic_scene as ss
+from clothmocap_tracker.correspondences import camera_correspondences, image_contour
+from clothmocap_tracker.init import initialize
+from clothmocap_tracker.prior import predict_prior
+from clothmocap_tracker.projection import decimate, project_model, to_working
+from clothmocap_tracker.tracker import (OUTCOME_DEFECT, OUTCOME_FAILED, Tracker,
+                                        TrackerParams)
+
+
+@pytest.fixture(scope='module')
+def scene():
+    # A 320x240 rig tracked at full resolution (the 640x480 default at scale 0.5, but faster).
+    return ss.make_subject(), ss.make_rig(width=320, height=240, focal=310.0)
+
+
+def _pose():
+    th = np.zeros(kin.N_JOINTS)
+    th[0], th[3], th[5], th[8] = 0.4, 0.6, -0.2, 0.1
+    return ss.root_pose(0.2, -0.1, 0.8), th
+
+
+def test_contour_points_project_to_their_pixels(scene):
+    s, rig = scene
+    M, th = _pose()
+    V = s.pose(M, th)
+    for cam in rig.cameras:
+        view = project_model(cam, V, s.faces, s.segment, scale=0.5)
+        assert len(view.contour) > 50
+        uv = to_working(cam.project(view.points)[0], 0.5)
+        err = np.linalg.norm(uv - view.contour, axis=1)
+        assert np.median(err) < 0.05 and err.max() < 0.75
+        # Segment labels: contour points below the knees belong to shanks or feet.
+        low = view.points[:, 2] < 0.3
+        assert np.isin(view.segment[low], (2, 3, 5, 6)).all()
+
+
+def test_correspondences_vanish_at_the_true_pose(scene):
+    s, rig = scene
+    M, th = _pose()
+    sil = ss.render(rig, s, M, th)
+    V = s.pose(M, th)
+    for ci, cam in enumerate(rig.cameras):
+        cont = image_contour(cam, sil[cam.name], 0.5)
+        view = project_model(cam, V, s.faces, s.segment, scale=0.5)
+        corr = camera_correspondences(view, cont, ci)
+        assert len(corr) > 100
+        assert np.percentile(corr.pixel_distance, 95) <= 1.0
+        dist = np.linalg.norm(np.cross(corr.points, corr.n) - corr.m, axis=1)
+        assert np.median(dist) < 0.005
+
+
+def test_decimate_keeps_segments_and_silhouette(scene):
+    s, rig = scene
+    V, F, S = decimate(s.vertices, s.faces, s.segment, 0.03)
+    assert len(F) < len(s.faces) and F.max() < len(V)
+    assert set(np.unique(S)) == set(range(7))
+
+
+@pytest.mark.parametrize('heading_deg', [0.0, 100.0, 180.0, 250.0])
+def test_initialization_finds_position_and_heading(scene, heading_deg):
+    s, rig = scene
+    h = math.radians(heading_deg)
+    M_true = ss.root_pose(0.3, -0.25, h)
+    sil = ss.render(rig, s, M_true, np.zeros(kin.N_JOINTS))
+    tr = Tracker(rig, s, TrackerParams(first_iterations=15, scale=1.0))
+    res = tr.track(sil, 0)
+    heading = math.atan2(res.M_root[1, 0], res.M_root[0, 0])
+    err = math.degrees(abs(math.remainder(heading - h, 2 * math.pi)))
+    assert err < 5.0, tr.init_info
+    assert np.linalg.norm(res.M_root[:2, 3] - M_true[:2, 3]) < 0.02
+    assert np.abs(np.degrees(res.theta)).max() < 5.0
+
+
+def test_initialize_without_refinement_reports_hull(scene):
+    s, rig = scene
+    sil = ss.render(rig, s, ss.root_pose(-0.4, 0.3, 2.0), np.zeros(kin.N_JOINTS))
+    M, th, info = initialize(rig, s, sil)
+    assert info['hull_points'] > 20
+    assert np.linalg.norm(M[:2, 3] - (-0.4, 0.3)) < 0.05
+    empty = {c.name: np.zeros((c.height, c.width), np.uint8) for c in rig.cameras}
+    M, th, info = initialize(rig, s, empty)
+    assert M is None
+
+
+def _track(rig, s, n, params=None, corrupt=None, missing=None):
+    M, th = ss.walk(n, fps=30.0)
+    tr = Tracker(rig, s, params or TrackerParams(scale=1.0))
+    out = []
+    for i in range(n):
+        sil = ss.render(rig, s, M[i], th[i])
+        if corrupt and i in corrupt:
+            rng = np.random.default_rng(i)
+            sil['cam1'] = (rng.random(sil['cam1'].shape) < 0.3).astype(np.uint8) * 255
+        if missing and i in missing:
+            sil['cam2'] = None
+        out.append(tr.track(sil, 1000 * i))
+    return M, th, out, tr
+
+
+def test_tracking_a_walk_follows_the_joints(scene):
+    s, rig = scene
+    M, th, out, tr = _track(rig, s, 24)
+    est = np.array([r.theta for r in out])
+    err = np.degrees(est - th)
+    knees = err[:, [3, 8]]
+    assert np.sqrt(np.mean(knees ** 2)) < 6.0
+    assert np.sqrt(np.mean(err[:, [0, 5]] ** 2)) < 6.0
+    pel = s.joints['pelvis']
+    pos = np.array([r.M_root[:3, :3] @ pel + r.M_root[:3, 3] for r in out])
+    true = np.array([m[:3, :3] @ pel + m[:3, 3] for m in M])
+    assert np.sqrt(np.mean(np.sum((pos - true) ** 2, axis=1))) < 0.02
+    lo, hi = tr.lower, tr.upper
+    assert np.all(est >= lo - 1e-12) and np.all(est <= hi + 1e-12)
+    priors = tr.predict_priors()
+    assert set(priors) == set(rig.names) and all(p.any() for p in priors.values())
+
+
+def test_garbage_and_missing_cameras_do_not_derail(scene):
+    s, rig = scene
+    M, th, out, _ = _track(rig, s, 20, corrupt={8, 9}, missing=set(range(12, 16)))
+    assert 'cam1' in out[8].dropped and 'cam1' in out[9].dropped
+    assert 'cam2' not in out[13].cameras and len(out[13].cameras) == 3
+    est = np.array([r.theta for r in out])
+    assert np.all(np.isfinite(est))
+    assert np.sqrt(np.mean(np.degrees(est - th)[:, [3, 8]] ** 2)) < 7.0
+
+
+def test_no_silhouette_is_a_defect_with_finite_pose(scene):
+    s, rig = scene
+    tr = Tracker(rig, s)
+    res = tr.track({c.name: None for c in rig.cameras}, 5)
+    assert res.outcome == OUTCOME_DEFECT and np.all(np.isfinite(res.M_root))
+    assert tr.defects == 1
+    res = tr.track({c.name: np.zeros((c.height, c.width), np.uint8) for c in rig.cameras}, 6)
+    assert res.outcome in (OUTCOME_DEFECT, OUTCOME_FAILED) and res.reason
+
+
+def test_predict_prior_is_the_model_silhouette(scene):
+    s, rig = scene
+    M, th = _pose()
+    sil = ss.render(rig, s, M, th)
+    for i, cam in enumerate(rig.cameras):
+        prior = predict_prior(s, rig, i, M, th)
+        assert prior.dtype == np.uint8 and prior.shape == (cam.height, cam.width)
+        assert np.array_equal(prior > 0, sil[cam.name] > 0)
+
+
+def test_skirt_is_tracked_through_the_cloth(scene):
+    """Silhouettes of body + draped skirt: the cloth model beats fitting the body alone."""
+    pytest.importorskip('clothmocap_tracker.draping')
+    from clothmocap_tracker.prior import model_mesh
+    _, rig = scene
+    s = ss.make_subject('skirt')
+    M, th = ss.walk(14, fps=30.0)
+    sils = []
+    for i in range(len(M)):
+        V, F = model_mesh(s, M[i], th[i])
+        sils.append(ss.render(rig, s, M[i], th[i], extra=(V[len(s.vertices):],
+                                                           F[len(s.faces):] - len(s.vertices))))
+    err = {}
+    for cloth in (True, False):
+        tr = Tracker(rig, s, TrackerParams(scale=1.0, use_cloth=cloth))
+        out = [tr.track(sil, i) for i, sil in enumerate(sils)]
+        if cloth:
+            assert all(r.cloth is not None and len(r.cloth.vertices) for r in out)
+            assert out[-1].cloth.segment.max() < 7
+        est = np.array([r.theta for r in out])
+        err[cloth] = np.sqrt(np.mean(np.degrees(est - th)[:, [0, 3, 5, 8]] ** 2))
+    assert err[True] < 6.0 and err[True] < err[False]
