@@ -45,7 +45,7 @@ def model_mesh(subject, root_pose, joint_angles, garment=None, body=None, wind=N
     body = body or bodymod.BodySurface(subject)
     body.update(T)
     garment = garment or draping.KinematicGarment(subject)
-    state = garment.drape(T, body, previous=garment.initial_state(T), wind=None)
+    state = garment.drape(T, body, previous=None, wind=None)   # a cold, full drape
     if wind is not None and getattr(wind, 'force', 0.0) > 0:
         state = windmod.apply_wind(state, wind, body)
     F = np.concatenate([F, np.asarray(state.faces) + len(V)])
