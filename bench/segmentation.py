@@ -12,18 +12,21 @@ faults file) and camera, prints the mean and worst IoU of the silhouette against
   ground-truth mask.
 * ``noprior``: no prior at all.
 
-The background model is learnt from the sequence itself: for ``noprior`` (default
-``--plate-for``) as the temporal median of ``--plate-frames`` frames sampled over the camera's
-sequence (a background plate, as a static rig has); for ``prior`` online, from the pixels far
-outside the contour and the prior (what the live node does without a plate). The
-worst IoU excludes faulted frames and the 3 frames after each. Time is the wall time of
-``Segmenter.segment`` for one camera in this process; the first (cold) frame is reported
-separately from the median and 95th percentile of the warm-started frames.
+The background model is learnt online from the frames seen so far, as the live node does (no
+background plate, no future frames, no ground truth): the per-pixel most stable colour, with
+evidence from pixels confidently outside the own result and the prior. ``--plate-frames N``
+instead seeds it from a temporal median of N frames sampled over the whole sequence (a
+background plate; it looks at future frames, for comparison only). The worst IoU excludes
+faulted frames and the 3 frames after each. Time is the wall time of ``Segmenter.segment``
+for one camera in this process; the first (cold) frame is reported separately from the
+median and 95th percentile of the warm-started frames. The ``prior`` column is the IoU of
+the prior itself against the ground truth.
 
 Usage::
 
     python bench/segmentation.py [--bags bags] [--seq NAME ...] [--cameras cam0 ...]
                                  [--conditions prior noprior] [--max-frames N]
+                                 [--stride K] [--set NAME=VALUE ...] [--json FILE]
 """
 
 import argparse
@@ -53,19 +56,28 @@ FAULT_TAIL = 3
 
 
 def prior_function():
-    """Return ``(name, predict_prior)``: the tracker's model projection, else body-only."""
-    try:
-        from clothmocap_tracker.prior import predict_prior
-        return 'model', predict_prior
-    except ImportError:
-        pass
+    """Return ``(name, priors)``: ``priors(subject, rig, camera_indices, root_pose, theta)``.
+
+    The result is ``{camera_index: (h, w) uint8}``: the tracker's model (body + kinematically
+    draped garment, ``clothmocap_tracker.prior``) projected at the given pose, posed and draped
+    once per frame and rasterised per camera; without the tracker package, the body only.
+    """
     from clothmocap_core.raster import silhouette
+    try:
+        from clothmocap_tracker.prior import model_mesh
+        name = 'model'
+    except ImportError:
+        model_mesh = None
+        name = 'body-only'
 
-    def body_only(subject, rig, camera_index, root_pose, joint_angles):
-        vertices = subject.pose(root_pose, joint_angles)
-        return silhouette(rig.cameras[camera_index], vertices, subject.faces) > 0
+    def priors(subject, rig, camera_indices, root_pose, joint_angles):
+        if model_mesh is not None:
+            vertices, faces = model_mesh(subject, root_pose, joint_angles)
+        else:
+            vertices, faces = subject.pose(root_pose, joint_angles), subject.faces
+        return {k: silhouette(rig.cameras[k], vertices, faces) for k in camera_indices}
 
-    return 'body-only', body_only
+    return name, priors
 
 
 def read_faults(seq_dir, stamps, cameras):
@@ -118,7 +130,8 @@ def sample_plate(bag_dir, rig, cameras, n_frames, n_plate):
     return plate
 
 
-def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames, prior_fn):
+def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames, prior_fn,
+                  stride=1):
     """Segment one sequence under one condition; return {camera: result dict}."""
     rig = seq.rig
     index = {c.name: k for k, c in enumerate(rig.cameras)}
@@ -129,22 +142,27 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
         if plate.get(c):
             segs[c].learn_background(plate[c])
     gt_index = {int(t): i for i, t in enumerate(gt['stamps'])} if gt is not None else {}
-    res = {c: {'iou': [], 'frame': [], 'ms': []} for c in cameras}
+    res = {c: {'iou': [], 'frame': [], 'ms': [], 'prior_iou': []} for c in cameras}
     topics = ('image_raw', 'ground_truth/mask')
     for f, (stamp, frame) in enumerate(seqio.iter_frames(seq.bag_dir, rig, topics=topics)):
         if max_frames and f >= max_frames:
             break
+        if f % stride:
+            continue
+        priors = {}
+        if condition == 'prior' and int(stamp) in gt_index:
+            g = gt_index[int(stamp)]
+            priors = prior_fn(seq.subject, rig, [index[c] for c in cameras],
+                              gt['M_root'][g], np.nan_to_num(gt['theta'][g]))
         for c in cameras:
             img = frame.get((c, 'image_raw'))
             truth = frame.get((c, 'ground_truth/mask'))
             if img is None:
                 continue
-            prior = None
-            if condition == 'prior' and int(stamp) in gt_index:
-                g = gt_index[int(stamp)]
-                theta = np.nan_to_num(gt['theta'][g])
-                prior = prior_fn(seq.subject, rig, index[c], gt['M_root'][g], theta)
-                prior = np.asarray(prior).astype(np.uint8) * 255 if prior.dtype == bool else prior
+            prior = priors.get(index[c])
+            if prior is not None:
+                prior = np.asarray(prior)
+                prior = prior.astype(np.uint8) * 255 if prior.dtype == bool else prior
             t0 = time.perf_counter()
             try:
                 mask = segs[c].segment(img, prior)
@@ -155,6 +173,8 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
             if truth is not None:
                 res[c]['iou'].append(iou(mask, truth))
                 res[c]['frame'].append(f)
+                if prior is not None:
+                    res[c]['prior_iou'].append(iou(prior, truth))
     for c in cameras:
         r = res[c]
         bad = set()
@@ -162,6 +182,7 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
             bad.update(range(i, i + FAULT_TAIL + 1))
         clean = [v for v, fr in zip(r['iou'], r['frame']) if fr not in bad]
         r['mean'] = float(np.mean(r['iou'])) if r['iou'] else float('nan')
+        r['prior_mean'] = float(np.mean(r['prior_iou'])) if r['prior_iou'] else float('nan')
         r['worst'] = float(np.min(clean)) if clean else float('nan')
         r['worst_frame'] = (r['frame'][r['iou'].index(r['worst'])] if clean else -1)
         ms = np.array(r['ms'])
@@ -169,6 +190,16 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
         r['median_ms'] = float(np.median(ms[1:])) if ms.size > 1 else float('nan')
         r['p95_ms'] = float(np.percentile(ms[1:], 95)) if ms.size > 1 else float('nan')
     return res
+
+
+def yaml_value(text):
+    """Return a command-line value parsed as YAML (numbers, bools, lists), else the text."""
+    import yaml
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+    return tuple(value) if isinstance(value, list) else value
 
 
 def main(argv=None):
@@ -180,8 +211,13 @@ def main(argv=None):
     ap.add_argument('--conditions', nargs='*', default=['prior', 'noprior'],
                     choices=['prior', 'noprior'])
     ap.add_argument('--max-frames', type=int, default=0, help='0 = all frames')
-    ap.add_argument('--plate-frames', type=int, default=30,
-                    help='frames sampled for the background model (0 = learn online only)')
+    ap.add_argument('--stride', type=int, default=1,
+                    help='segment every this many frames only (quick runs; 1 = all)')
+    ap.add_argument('--set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override LevelSetParams fields, e.g. --set scale=1.0 nu=0.3')
+    ap.add_argument('--plate-frames', type=int, default=0,
+                    help='frames sampled over the whole sequence for a background plate '
+                         '(uses future frames; 0 = learn online only, as the node)')
     ap.add_argument('--plate-for', nargs='*', default=['noprior'],
                     choices=['prior', 'noprior'],
                     help='conditions that use the plate; the others learn the background '
@@ -195,13 +231,23 @@ def main(argv=None):
         print(f'segmentation bench: no sequence under {args.bags}/ (run `make bags`)')
         return 2
     prior_name, prior_fn = prior_function()
-    params = LevelSetParams()
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition('=')
+        if not sep:
+            ap.error(f'--set {item!r}: need NAME=VALUE')
+        overrides[key] = yaml_value(value)
+    try:
+        params = LevelSetParams(**overrides)
+    except (TypeError, ValueError) as err:
+        ap.error(f'--set: {err}')
     print(f'prior source: {prior_name}; params: scale={params.scale} '
           f'iterations={params.iterations} nu={params.nu} lambda={params.prior_lambda} '
-          f'bins={params.bins}; background plate ({args.plate_frames} frames) for: '
+          f'bins={params.bins} {overrides or ""}; stride={args.stride}; '
+          f'background plate ({args.plate_frames} frames) for: '
           f'{" ".join(args.plate_for) or "none"}, others online')
     print(f'{"sequence":24s} {"cond":8s} {"cam":6s} {"mean":>6s} {"worst":>6s} {"@frame":>6s} '
-          f'{"first":>7s} {"median":>7s} {"p95":>7s}  verdict')
+          f'{"first":>7s} {"median":>7s} {"p95":>7s} {"prior":>6s}  verdict')
     results = {}
     all_ok = True
     for name in names:
@@ -221,8 +267,7 @@ def main(argv=None):
                  if args.plate_frames else {})
         for cond in args.conditions:
             res = run_condition(seq, cameras, cond, plate if cond in args.plate_for else {},
-                                gt, faults, params,
-                                args.max_frames, prior_fn)
+                                gt, faults, params, args.max_frames, prior_fn, args.stride)
             for c in cameras:
                 r = res[c]
                 ok = (r['mean'] >= TARGET_MEAN[cond] and r['worst'] >= TARGET_WORST
@@ -230,10 +275,11 @@ def main(argv=None):
                 all_ok &= ok
                 print(f'{name:24s} {cond:8s} {c:6s} {r["mean"]:6.3f} {r["worst"]:6.3f} '
                       f'{r["worst_frame"]:6d} {r["first_ms"]:6.1f}ms {r["median_ms"]:5.1f}ms '
-                      f'{r["p95_ms"]:5.1f}ms  {"ok" if ok else "MISS"}', flush=True)
+                      f'{r["p95_ms"]:5.1f}ms {r["prior_mean"]:6.3f}  {"ok" if ok else "MISS"}',
+                      flush=True)
                 results.setdefault(name, {}).setdefault(cond, {})[c] = {
                     k: r[k] for k in ('mean', 'worst', 'worst_frame', 'first_ms', 'median_ms',
-                                      'p95_ms')}
+                                      'p95_ms', 'prior_mean')}
     if args.json:
         with open(args.json, 'w') as f:
             json.dump({'prior_source': prior_name, 'results': results}, f, indent=1)

@@ -124,13 +124,24 @@ class LevelSetParams:
     shadow_min : float
         Darkening factors in ``[shadow_min, 1]`` of the background colour (same chromaticity)
         are explained by the background model (cast and contact shadows); 1 disables this.
+    background_modes : bool
+        Learn the background online as the per-pixel most stable colour
+        (:meth:`BackgroundModel.observe`) from every frame instead of a running average over
+        the pixels labelled background.
+    stable_frames : float
+        A colour seen at a pixel in this many frames is background (static cameras).
+    outside_frames : float
+        A colour seen at a pixel this many times while the pixel was confidently outside the
+        person (own result and prior) is background.
+    match_sigma : float
+        Colour tolerance (rms levels) for an observation to join a background mode.
     """
 
-    scale: float = 0.5
+    scale: float = 1.0
     iterations: int = 16
     first_iterations: int = 60
     nu: float = 0.5
-    prior_lambda: float = 0.04
+    prior_lambda: float = 0.2
     prior_reach: float = 4.0
     bins: int = 16
     hist_sigma: float = 1.0
@@ -151,11 +162,15 @@ class LevelSetParams:
     min_area: float = 0.002
     max_area: float = 0.6
     fault_fraction: float = 0.5
-    track_reach: float = 12.0
+    track_reach: float = 24.0
     data_init: bool = True
     background_online: bool = True
     background_every: int = 2
     shadow_min: float = 1.0
+    background_modes: bool = True
+    stable_frames: float = 30.0
+    outside_frames: float = 2.0
+    match_sigma: float = 12.0
 
     _RANGES = {
         'scale': (0.1, 1.0), 'iterations': (0, 1000), 'first_iterations': (0, 5000),
@@ -168,7 +183,8 @@ class LevelSetParams:
         'background_rate': (0.0, 1.0), 'background_margin': (0.0, 64.0),
         'change_threshold': (0.1, 1000.0), 'min_area': (0.0, 0.5), 'max_area': (0.01, 1.0),
         'fault_fraction': (0.0, 1.0), 'track_reach': (1.0, 200.0), 'background_every': (1, 100),
-        'shadow_min': (0.0, 1.0),
+        'shadow_min': (0.0, 1.0), 'stable_frames': (1.0, 1e6), 'outside_frames': (1.0, 1e6),
+        'match_sigma': (1.0, 128.0),
     }
 
     def __post_init__(self):
@@ -533,6 +549,7 @@ def _warm_up():
     if not _WARM and _evolve_fused is not None:
         z = np.zeros((4, 4), np.float32)
         _evolve_fused(z, z, z, True, 1.0, 1.0, 0.5, 0.1, 2.0, 6.0, np.empty_like(z))
+        BackgroundModel(4, 4).observe(np.zeros((4, 4, 3), np.float32), np.ones((4, 4), bool))
         _WARM.append(True)
 
 
@@ -576,6 +593,85 @@ def resize_mask(mask, size):
     return small > 0.5
 
 
+def _observe_modes_py(obs, outside, inside, colour, var, count, evidence, known, mean, var_out,
+                      match2, rate_cap, sigma_min2, n_stable, n_outside, outside_gain):
+    """Fused per-pixel update of the stable-colour modes (see :meth:`BackgroundModel.observe`).
+
+    For each pixel: the observation joins the nearest mode within ``match2`` (running mean
+    and variance with rate ``1 / min(count, rate_cap)``, ``count += 1``, ``evidence += outside``)
+    or replaces the weakest mode; observations ``inside`` the person count 1e-3. The
+    background is the mode of highest score
+    ``count + outside_gain * evidence``; it is known once its evidence reaches ``n_outside`` or
+    its count ``n_stable``.
+    """
+    h, w, k_modes = count.shape
+    for y in range(h):
+        for x in range(w):
+            o0 = obs[y, x, 0]
+            o1 = obs[y, x, 1]
+            o2 = obs[y, x, 2]
+            out = 1.0 if outside[y, x] else 0.0
+            seen = 1e-3 if inside[y, x] else 1.0
+            best = -1
+            best_nd = 1.0
+            weakest = 0
+            weakest_score = 1e30
+            for k in range(k_modes):
+                n = count[y, x, k]
+                score = n + outside_gain * evidence[y, x, k]
+                if score < weakest_score:
+                    weakest_score = score
+                    weakest = k
+                if n <= 0.0:
+                    continue
+                d0 = o0 - colour[y, x, k, 0]
+                d1 = o1 - colour[y, x, k, 1]
+                d2 = o2 - colour[y, x, k, 2]
+                dd = (d0 * d0 + d1 * d1 + d2 * d2) / 3.0
+                nd = dd / max(match2, 9.0 * var[y, x, k])
+                if nd < best_nd:
+                    best = k
+                    best_nd = nd
+            if best >= 0:
+                n = count[y, x, best] + seen
+                r = 1.0 / min(max(n, 1.0), rate_cap)
+                d0 = o0 - colour[y, x, best, 0]
+                d1 = o1 - colour[y, x, best, 1]
+                d2 = o2 - colour[y, x, best, 2]
+                colour[y, x, best, 0] += r * d0
+                colour[y, x, best, 1] += r * d1
+                colour[y, x, best, 2] += r * d2
+                dd = (d0 * d0 + d1 * d1 + d2 * d2) / 3.0
+                var[y, x, best] = max(var[y, x, best] + r * (dd - var[y, x, best]), sigma_min2)
+                count[y, x, best] = n
+                evidence[y, x, best] += out
+            else:
+                colour[y, x, weakest, 0] = o0
+                colour[y, x, weakest, 1] = o1
+                colour[y, x, weakest, 2] = o2
+                var[y, x, weakest] = 4.0 * sigma_min2
+                count[y, x, weakest] = seen
+                evidence[y, x, weakest] = out
+            top = 0
+            top_score = -1.0
+            for k in range(k_modes):
+                score = count[y, x, k] + outside_gain * evidence[y, x, k]
+                if score > top_score:
+                    top_score = score
+                    top = k
+            known[y, x] = (evidence[y, x, top] >= n_outside or count[y, x, top] >= n_stable)
+            mean[y, x, 0] = colour[y, x, top, 0]
+            mean[y, x, 1] = colour[y, x, top, 1]
+            mean[y, x, 2] = colour[y, x, top, 2]
+            var_out[y, x] = var[y, x, top]
+
+
+if numba is not None:
+    _observe_modes = numba.njit(cache=True, nogil=True, fastmath=True)(_observe_modes_py)
+else:  # pragma: no cover
+    _observe_modes = _observe_modes_py
+
+
 # ---------------------------------------------------------------------------------------------
 # Background model
 # ---------------------------------------------------------------------------------------------
@@ -597,16 +693,72 @@ class BackgroundModel:
     shadow_min : float
         A pixel darker than the model by a factor in ``[shadow_min, 1]`` with the same
         chromaticity also counts as background (cast shadows); 1 disables this.
+    n_modes : int
+        Colour modes kept per pixel by the online model (:meth:`observe`).
+    match_sigma : float
+        An observation joins a mode if its rms colour difference is below
+        ``max(match_sigma, 3 sigma_mode)`` levels.
+    n_stable : float
+        A mode seen this many times is background even if never seen outside the person
+        (long-term temporal statistics: the cameras are static).
+    n_outside : float
+        A mode seen this many times at pixels labelled confidently outside the person is
+        background.
+    outside_gain : float
+        Extra score of an observation outside the person when choosing the background mode.
     """
 
-    def __init__(self, width, height, sigma_min=3.0, shadow_min=1.0):
+    def __init__(self, width, height, sigma_min=3.0, shadow_min=1.0, n_modes=3,
+                 match_sigma=12.0, n_stable=40.0, n_outside=2.0, outside_gain=4.0):
         self.shadow_min = float(shadow_min)
         self.width = int(width)
         self.height = int(height)
         self.sigma_min = float(sigma_min)
+        self.match_sigma = float(match_sigma)
+        self.n_stable = float(n_stable)
+        self.n_outside = float(n_outside)
+        self.outside_gain = float(outside_gain)
         self.mean = np.zeros((self.height, self.width, 3), np.float32)
         self.var = np.full((self.height, self.width), self.sigma_min ** 2 * 4, np.float32)
         self.known = np.zeros((self.height, self.width), bool)
+        shape = (self.height, self.width, int(n_modes))
+        self.mode_colour = np.zeros(shape + (3,), np.float32)
+        self.mode_var = np.full(shape, self.sigma_min ** 2 * 4, np.float32)
+        self.mode_count = np.zeros(shape, np.float32)
+        self.mode_evidence = np.zeros(shape, np.float32)
+
+    def observe(self, image, outside, gain=1.0, inside=None):
+        """Update the online stable-colour model with one frame (every pixel).
+
+        Each pixel keeps ``n_modes`` colour modes with a count of the frames that showed
+        them and the evidence of how many of those frames labelled it confidently outside
+        the person. The background colour is the mode with the highest score
+        ``count + outside_gain * evidence`` (a running mode, not a median: a colour that recurs
+        is background even if the person covers the pixel most of the time); the model is
+        known where that mode was seen ``n_outside`` times outside the person or ``n_stable``
+        times in all.
+
+        Parameters
+        ----------
+        image : (h, w, 3) float32
+        outside : (h, w) bool
+            Pixels confidently outside the person in this frame.
+        gain : float
+            Exposure gain of this frame; the observation is divided by it.
+        inside : (h, w) bool or None
+            Pixels known to show the person (e.g. inside the shape prior): their observations
+            count 1e-3 (they track the colour but can hardly become background).
+        """
+        if inside is None:
+            inside = np.zeros(outside.shape, bool)
+        obs = np.ascontiguousarray(image * np.float32(1.0 / gain), np.float32)
+        _observe_modes(obs, np.ascontiguousarray(outside, np.bool_),
+                       np.ascontiguousarray(inside, np.bool_), self.mode_colour,
+                       self.mode_var, self.mode_count, self.mode_evidence, self.known,
+                       self.mean, self.var, np.float32(self.match_sigma ** 2),
+                       np.float32(30.0), np.float32(self.sigma_min ** 2),
+                       np.float32(self.n_stable), np.float32(self.n_outside),
+                       np.float32(self.outside_gain))
 
     @property
     def any_known(self):
@@ -636,6 +788,12 @@ class BackgroundModel:
         self.mean = med
         self.var = (sigma * sigma).astype(np.float32)
         self.known = np.ones((self.height, self.width), bool)
+        self.mode_count[:] = 0.0
+        self.mode_evidence[:] = 0.0
+        self.mode_colour[:, :, 0] = med
+        self.mode_var[:, :, 0] = self.var
+        self.mode_count[:, :, 0] = max(self.n_stable, float(stack.shape[0]))
+        self.mode_evidence[:, :, 0] = max(self.n_outside, float(stack.shape[0]))
 
     def gain(self, image, background):
         """Estimate the exposure gain ``g`` with ``I ~ g mu`` over background pixels.
@@ -775,8 +933,7 @@ class Segmenter:
         p = self.params
         self.work_size = (max(8, int(round(self.width * p.scale))),
                           max(8, int(round(self.height * p.scale))))
-        self.background = BackgroundModel(*self.work_size, sigma_min=p.background_sigma_min,
-                                          shadow_min=p.shadow_min)
+        self.background = self._new_background()
         _warm_up()
         #: Timing of the last call in milliseconds (dict of stage -> ms).
         self.last_timing = {}
@@ -793,9 +950,13 @@ class Segmenter:
 
     def reset_background(self):
         """Forget the background model."""
-        self.background = BackgroundModel(*self.work_size,
-                                          sigma_min=self.params.background_sigma_min,
-                                          shadow_min=self.params.shadow_min)
+        self.background = self._new_background()
+
+    def _new_background(self):
+        p = self.params
+        return BackgroundModel(*self.work_size, sigma_min=p.background_sigma_min,
+                               shadow_min=p.shadow_min, match_sigma=p.match_sigma,
+                               n_stable=p.stable_frames, n_outside=p.outside_frames)
 
     # -- background ------------------------------------------------------------------------
 
@@ -1024,17 +1185,23 @@ class Segmenter:
         if not faulted:
             if lost:
                 self.phi = self.hist_fg = self.hist_bg = None
+                outside = np.zeros((h, w), bool)
             else:
                 self.phi = self._state_sdf(inside, reach)
                 self.hist_fg, self.hist_bg = hist_fg, hist_bg
+                outside = self.phi < -p.background_margin
+            inside_prior = None
+            if phi0 is not None:
+                outside &= phi0 < -p.background_margin
+                outside |= phi0 <= -reach
+                inside_prior = phi0 > -p.background_margin
+            if p.background_modes and p.background_online:
+                bg.observe(work_f, outside, gain, inside_prior)
+            elif not lost:
                 every = p.background_every
                 if (p.background_rate > 0 and (bg.any_known or p.background_online)
                         and (self.frames % every == 0 or not bg.any_known)):
-                    bgmask = self.phi < -p.background_margin
-                    if phi0 is not None:
-                        bgmask &= phi0 < -p.background_margin
-                        bgmask |= phi0 <= -reach
-                    bg.update(work_f, bgmask, min(1.0, p.background_rate * every), gain)
+                    bg.update(work_f, outside, min(1.0, p.background_rate * every), gain)
         self.last_faulted = faulted
         self.frames += 1
         t_end = time.perf_counter()

@@ -185,3 +185,75 @@ def test_synthetic_walk_with_prior_and_online_background():
     assert min(ious) > 0.9
     seg.reset()
     assert seg.phi is None and seg.background.any_known
+
+
+# -- the online background model ------------------------------------------------------------
+
+def _covered_sequence(n_frames, cover, seed):
+    """Return frames of a static textured background that a moving, textured person covers.
+
+    The person covers the left half of the image in a fraction ``cover`` of the frames, with
+    new random colours each frame (a moving person never shows one pixel the same colour).
+    """
+    rng = np.random.default_rng(seed)
+    h, w = 24, 32
+    background = _textured(h, w, 100, 30, rng)
+    covered = np.zeros((n_frames, h, w), bool)
+    covered[rng.permutation(n_frames)[:int(round(cover * n_frames))], :, :w // 2] = True
+    frames = []
+    for k in range(n_frames):
+        frame = background.copy()
+        person = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        frame[covered[k]] = person[covered[k]]
+        frames.append(frame)
+    return background, covered, frames
+
+
+def test_online_background_learns_a_background_covered_70_percent_of_the_time():
+    background, covered, frames = _covered_sequence(60, 0.7, seed=5)
+    model = ls.BackgroundModel(32, 24, n_stable=12)
+    nothing = np.zeros((24, 32), bool)
+    for frame in frames:
+        model.observe(frame.astype(np.float32), nothing)
+    left = np.zeros((24, 32), bool)
+    left[:, :16] = True
+    assert model.known.all()
+    err = np.abs(model.mean - background.astype(np.float32)).max(axis=2)
+    assert np.percentile(err[left], 95) < 6.0
+    # The temporal median (a background plate) fails where the person covers > 50 %.
+    median = np.median(np.stack(frames).astype(np.float32), axis=0)
+    median_err = np.abs(median - background).max(axis=2)
+    assert np.mean(median_err[left]) > 12.0 > 4 * np.mean(err[left])
+
+
+def test_online_background_from_outside_evidence_and_never_inside_the_prior():
+    rng = np.random.default_rng(6)
+    frame = _textured(24, 32, 120, 25, rng).astype(np.float32)
+    model = ls.BackgroundModel(32, 24, n_stable=5, n_outside=2)
+    outside = np.zeros((24, 32), bool)
+    outside[:, 20:] = True
+    inside = np.zeros((24, 32), bool)
+    inside[:, :8] = True
+    model.observe(frame, outside, inside=inside)
+    assert not model.known.any()
+    model.observe(frame, outside, inside=inside)
+    assert model.known[:, 20:].all() and not model.known[:, :20].any()
+    for _ in range(10):   # stable for long: background, except where the prior holds the person
+        model.observe(frame, np.zeros_like(outside), inside=inside)
+    assert model.known[:, 8:].all() and not model.known[:, :8].any()
+    assert np.allclose(model.mean[:, 8:], frame[:, 8:], atol=1e-3)
+
+
+def test_shadow_is_background_but_a_new_colour_is_not():
+    rng = np.random.default_rng(7)
+    plate = _textured(24, 32, 150, 20, rng)
+    model = ls.BackgroundModel(32, 24, shadow_min=0.5)
+    model.learn(np.stack([plate] * 3))
+    shadow = plate.astype(np.float32) * 0.7                     # same chromaticity, darker
+    person = shadow.copy()
+    person[..., 0] = np.clip(person[..., 0] + 60, 0, 255)       # a different colour
+    assert np.median(model.mahalanobis2(shadow, 1.0)) < 1.0
+    assert np.median(model.mahalanobis2(person, 1.0)) > 25.0
+    strict = ls.BackgroundModel(32, 24)                          # shadow_min = 1: no tolerance
+    strict.learn(np.stack([plate] * 3))
+    assert np.median(strict.mahalanobis2(shadow, 1.0)) > 25.0
