@@ -10,7 +10,7 @@ SHELL := /bin/bash
 # Every recipe that runs project code does so in the workspace environment.
 ENV := . tools/env.sh &&
 PYTEST_ARGS ?=
-DEMO ?= clothmocap msgs-demo
+DEMO ?= clothmocap demo
 BAGS_DIR ?= bags
 
 .PHONY: help setup test demo bags bench clean distclean
