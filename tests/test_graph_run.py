@@ -65,8 +65,14 @@ def test_refuses_non_empty_out_dir(seq, tmp_path):
 
 @pytest.mark.parametrize('breakage, expected', [
     ('rig', 'rig.yaml: cameras[1].K: expected 9 numbers, got 8'),
+    ('rig_nan', 'rig.yaml: cameras[0].t: non-finite value'),
     ('subject', 'subject.yaml: garment.type: unknown garment type'),
+    ('subject_key', 'subject.yaml: joints.left_knee: missing key'),
+    ('mesh', 'subject.yaml: mesh: mesh'),
     ('bag', 'bag/metadata.yaml: file not found (not a rosbag2 bag)'),
+    ('truncated', 'bag: bag cannot be read'),
+    ('topic', '/cam9/image_raw: camera topic missing from bag'),
+    ('size', '/cam2/image_raw: image size'),
 ])
 def test_structural_problem_is_one_line_exit_2(seq, tmp_path, breakage, expected):
     import shutil
@@ -78,10 +84,33 @@ def test_structural_problem_is_one_line_exit_2(seq, tmp_path, breakage, expected
         doc = yaml.safe_load((bad / 'rig.yaml').read_text())
         doc['cameras'][1]['K'] = doc['cameras'][1]['K'][:8]
         (bad / 'rig.yaml').write_text(yaml.safe_dump(doc))
+    elif breakage == 'rig_nan':
+        doc = yaml.safe_load((bad / 'rig.yaml').read_text())
+        doc['cameras'][0]['t'][1] = float('nan')
+        (bad / 'rig.yaml').write_text(yaml.safe_dump(doc))
+    elif breakage == 'topic':
+        doc = yaml.safe_load((bad / 'rig.yaml').read_text())
+        doc['cameras'].append(dict(doc['cameras'][0], name='cam9'))
+        (bad / 'rig.yaml').write_text(yaml.safe_dump(doc))
+    elif breakage == 'size':
+        doc = yaml.safe_load((bad / 'rig.yaml').read_text())
+        doc['cameras'][2]['width'] += 8
+        (bad / 'rig.yaml').write_text(yaml.safe_dump(doc))
     elif breakage == 'subject':
         doc = yaml.safe_load((bad / 'subject.yaml').read_text())
         doc['garment']['type'] = 'kilt'
         (bad / 'subject.yaml').write_text(yaml.safe_dump(doc))
+    elif breakage == 'subject_key':
+        doc = yaml.safe_load((bad / 'subject.yaml').read_text())
+        del doc['joints']['left_knee']
+        (bad / 'subject.yaml').write_text(yaml.safe_dump(doc))
+    elif breakage == 'mesh':
+        doc = yaml.safe_load((bad / 'subject.yaml').read_text())
+        (bad / doc['mesh']).write_bytes(b'ply\nformat binary_little_endian 1.0\ngarbage')
+    elif breakage == 'truncated':
+        storage = next(f for f in os.listdir(bad / 'bag') if f.endswith(('.mcap', '.db3')))
+        data = (bad / 'bag' / storage).read_bytes()
+        (bad / 'bag' / storage).write_bytes(data[:len(data) // 3])
     else:
         os.remove(bad / 'bag' / 'metadata.yaml')
     out = tmp_path / 'out'
@@ -89,7 +118,8 @@ def test_structural_problem_is_one_line_exit_2(seq, tmp_path, breakage, expected
                        text=True, timeout=60)
     assert r.returncode == 2
     assert r.stderr.count('\n') == 1 and 'Traceback' not in r.stderr
-    assert expected in r.stderr and r.stderr.startswith(str(bad))
+    # The line names the file (under the sequence) or the bag topic that is wrong.
+    assert expected in r.stderr and r.stderr.startswith((str(bad), '/cam'))
     assert not (out / 'logs').exists()  # nothing started
 
 
