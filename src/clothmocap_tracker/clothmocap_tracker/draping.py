@@ -69,6 +69,13 @@ class DrapingParams:
         Largest move of a particle per edge and sweep while re-constraining (metres).
     release : bool
         Release fixed points whose swing would lift them off the body.
+    hem_flare : float
+        A skirt of the measured hem circumference cannot hang narrower than its folds allow:
+        after draping, the hanging tails of the skirt strings are swung outward about their
+        lowest fixed points until the hem's perimeter is ``hem_flare`` times the measured
+        ``hem_circumference`` (0 disables it).
+    max_flare_deg : float
+        Largest outward swing of a tail by the hem flare, degrees.
     """
 
     step_deg: float = 2.0
@@ -83,9 +90,12 @@ class DrapingParams:
     reconstrain_sweeps: int = 40
     reconstrain_max_move: float = 0.01
     release: bool = True
+    hem_flare: float = 0.0
+    max_flare_deg: float = 45.0
 
     def __post_init__(self):
-        for name in ('step_deg', 'contact_threshold', 'thickness', 'stretch_tolerance'):
+        for name in ('step_deg', 'contact_threshold', 'thickness', 'stretch_tolerance',
+                     'hem_flare', 'max_flare_deg'):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f'DrapingParams: {name}: expected a non-negative number, '
@@ -609,6 +619,67 @@ class KinematicGarment:
         out.calm = None
         return out
 
+    def _flare(self, V, fixed, sd):
+        """Swing the hanging tails of the skirt strings outward to the hem flare (in place).
+
+        The hem ring's perimeter falls short of ``hem_flare * hem_circumference`` by some
+        length; the free tails share it: the tail of every string whose hem particle hangs free
+        (below its lowest fixed point ``x``) is rotated rigidly about the horizontal axis
+        through ``x`` perpendicular to the radial direction from the waistband centre (a
+        zero-pitch twist as in the draping, equation 3) until its hem particle has moved
+        outward by ``missing / (2 pi * free fraction)`` (at most ``max_flare_deg``).
+
+        Parameters
+        ----------
+        V : (k, 3) float64
+            Particle positions (world), modified.
+        fixed : (k,) bool
+        sd : (k,) float64
+            Distance lower bounds; those of swung particles are kept (they move outward).
+        """
+        p = self.params
+        g = self.grid
+        b = g.blocks[0]
+        idx = np.arange(b.start, b.start + b.size).reshape(b.rings, b.columns)
+        centre = V[idx[0]].mean(axis=0)
+        f = fixed[idx]                                   # (rings, columns)
+        lowest = b.rings - 1 - np.argmax(f[::-1], axis=0)
+        cols = np.nonzero(lowest < b.rings - 1)[0]
+        if len(cols) == 0:
+            return
+        # The hem may widen until its perimeter reaches the flared measure: the free tails
+        # share the missing length (a hem already stretched by raised thighs stays as it is).
+        ring = V[idx[-1]]
+        perimeter = float(np.sum(np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1)))
+        missing = p.hem_flare * self.subject.garment.hem_circumference - perimeter
+        if missing <= 0:
+            return
+        widen = missing / (2 * np.pi * len(cols) / b.columns)
+        piv = V[idx[lowest[cols], cols]]                 # (c, 3)
+        hem = V[idx[-1, cols]]
+        radial = piv - centre
+        radial[:, 2] = 0.0
+        nr = np.linalg.norm(radial, axis=1, keepdims=True)
+        u = radial / np.maximum(nr, 1e-9)
+        d = hem - piv
+        du = np.sum(d * u, axis=1)
+        L = np.hypot(du, d[:, 2])
+        r_p = nr[:, 0]
+        r_target = r_p + du + widen
+        phi = np.arctan2(du, -d[:, 2])                  # 0: hanging straight down
+        want = np.arcsin(np.clip((r_target - r_p) / np.maximum(L, 1e-9), -0.95, 0.95))
+        alpha = np.clip(want - phi, 0.0, np.radians(p.max_flare_deg))
+        down = np.array([0.0, 0.0, -1.0])
+        axis = np.cross(down, u)                         # turns "down" toward u
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+        alpha[nr[:, 0] < 1e-6] = 0.0
+        for k, c in enumerate(cols):
+            if alpha[k] <= 1e-4:
+                continue
+            tail = idx[lowest[c] + 1:, c]
+            R = kin.rodrigues(axis[k], float(alpha[k]))
+            V[tail] = (V[tail] - piv[k]) @ R.T + piv[k]
+
     # ----------------------------------------------------------------------- draping
     def drape(self, T, body, previous=None, wind=None, iterations=None):
         """Drape the garment on the body posed with ``T``.
@@ -670,6 +741,8 @@ class KinematicGarment:
         # Particles the re-constraining laid onto the body touch it: fixed points.
         _contact_pass(V, fixed, seg, sd, g.top, p.contact_threshold, p.thickness, *args)
         _hang_segments(fixed, seg, g.strings, g.string_length)
+        if p.hem_flare > 0 and self.garment_type == 'skirt':
+            self._flare(V, fixed, sd)
         state = self._state(V, fixed, seg, T, sd)
         if wind is not None:
             from .wind import apply_wind

@@ -4,6 +4,14 @@ For each frame: silhouettes (given, from the segmentation) -> registration of le
 (segmentation and wind constant) -> cloth draping -> optimisation of the wind parameters by
 sampling (segmentation and pose constant) -> repeated until steady.  Each frame starts from the
 previous one with a damped constant-velocity prediction; joint limits are respected.
+
+Robustness: cameras whose silhouette disagrees with the prediction while the others agree are
+dropped, each camera's pairs are down-weighted by a Cauchy weight of its median pair distance,
+garment pairs by their own distance (the kinematic skirt only approximates the real one), and
+a frame whose fit stays poor (median IoU or contour residual) is re-solved from other starting
+poses (last pose, visual hull, each with the heading turned by 180 degrees); the better fit is
+kept with the outcome ``REINITIALIZED`` and its reason.  Box-like silhouettes never place the
+standing start.
 """
 
 import dataclasses
@@ -64,26 +72,53 @@ class TrackerParams:
         Resolution of the silhouette mismatch images of the wind search.
     drape_iterations : int or None
         Draping iterations per frame (None: the draping module's default).
+    warm_drape : bool
+        Continue the draping from the previous state (faster, but keeps hysteresis); by
+        default every pass drapes cold from the waistband.
     camera_outlier_iou : float
         A camera whose silhouette overlaps the predicted model by less than this, while the
         median camera overlaps by more than ``2 x`` this, is dropped for the frame.
     doubt_residual_px : float
         Mean contour residual above which a frame is flagged doubtful.
     lost_iou : float
-        Median IoU below which the track is considered lost and re-initialized.
+        Median IoU (model vs silhouette after registration) below which the frame is
+        considered lost: other starting poses are tried (:meth:`Tracker._recover`) and the
+        best kept, with the outcome ``REINITIALIZED``.
+    lost_residual_px : float
+        Median contour residual above which the frame is considered lost, likewise.
+    recover_from_hull : bool
+        Among the recovery hypotheses, place the root afresh over the visual hull.
     floor_weight : float
         Weight of the floor constraint on foot points below z = 0, relative to one camera.
     cloth_weight : float
         Weight of the correspondences on garment points relative to body points.
+    cloth_sigma_px : float
+        If > 0, garment pairs are further weighted by ``1 / (1 + (d / sigma)^2)`` of their
+        image distance ``d`` (full-resolution px): where the kinematic garment does not match
+        the real one its contour does not pull the body.
     hip_rotation_neutral : float
         Weight of the prior pulling hip rotation toward 0 (poorly observed under a garment).
+    hip_rotation_knee_deg : float
+        Knee flexion scale over which that prior fades (a bent knee shows the rotation);
+        0 keeps it constant.
     camera_sigma_px : float
         Scale of the per-camera Cauchy weight on the median correspondence distance, px
         (0 disables it).
     init_prior_weight : float
         Prior weight pulling the joints toward the rest pose while initializing.
+    init_max_box_fill : float
+        Silhouettes filling more of their bounding box than this are not used to initialize
+        (a standing person fills about half of it); with fewer than two left the
+        initialization waits for the next frame.
+    init_from_images : bool
+        When camera images are passed to :meth:`Tracker.track` before the track has started,
+        initialize from them by region-based pose estimation (:mod:`.region_init`) instead of
+        from the first silhouettes, which are poor before any shape prior exists.
     limits_deg : dict
         Joint kind -> (lower, upper) degrees (defaults: anatomical).
+    draping : draping.DrapingParams or None
+        Parameters of the kinematic draping (None: its defaults with ``hem_flare = 1``, the
+        skirt's hem hanging out to its measured circumference).
     solve : pose.SolveParams
     init : init.InitParams
     """
@@ -99,19 +134,27 @@ class TrackerParams:
     both_directions: bool = True
     prediction_damping: float = 0.7
     use_cloth: bool = True
-    wind_samples: int = 4
-    wind_forces: tuple = (0.2,)
+    wind_samples: int = 8
+    wind_forces: tuple = (0.1, 0.2, 0.35)
     wind_scale: float = 0.25
     drape_iterations: int = None
+    warm_drape: bool = False
     camera_outlier_iou: float = 0.3
     doubt_residual_px: float = 6.0
-    lost_iou: float = 0.25
+    lost_iou: float = 0.5
+    lost_residual_px: float = 8.0
+    recover_from_hull: bool = True
     floor_weight: float = 0.5
     cloth_weight: float = 0.25
+    cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 1e-3
+    hip_rotation_knee_deg: float = 8.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
+    init_max_box_fill: float = 0.8
+    init_from_images: bool = True
     limits_deg: dict = field(default_factory=dict)
+    draping: object = None
     solve: posemod.SolveParams = field(default_factory=posemod.SolveParams)
     init: initmod.InitParams = field(default_factory=initmod.InitParams)
 
@@ -162,6 +205,13 @@ class FrameResult:
     timings: dict = field(default_factory=dict)
 
 
+def _box_fill(mask):
+    """Return the fraction of its bounding box a binary mask fills (0 for an empty mask)."""
+    m = (np.asarray(mask) > 0).astype(np.uint8)
+    x, y, w, h = cv2.boundingRect(m)
+    return float(np.count_nonzero(m)) / (w * h) if w and h else 0.0
+
+
 def _load_cloth():
     try:
         from . import body, draping, wind
@@ -187,10 +237,9 @@ class Tracker:
         # The working model: a decimated copy of the subject mesh (same joints and twists).
         self.subject = working_model(subject, self.params.max_faces)
         self.lower, self.upper = kin.joint_limits(self.params.limits_deg)
-        if self.params.hip_rotation_neutral > 0:
-            nw = np.array([self.params.hip_rotation_neutral if n.endswith('hip_rotation')
-                           else 0.0 for n in kin.JOINT_NAMES])
-            self.params.solve = dataclasses.replace(self.params.solve, neutral_weight=nw)
+        names = kin.JOINT_NAMES
+        self._hip_rot = np.array([names.index(f'{s}_hip_rotation') for s in ('left', 'right')])
+        self._knee = np.array([names.index(f'{s}_knee_flexion') for s in ('left', 'right')])
         # Vertices of the feet (the floor keeps them from sinking into shadows).
         self.segment_index = [np.nonzero(self.subject.segment == s)[0]
                               for s in range(len(kin.SEGMENTS))]
@@ -206,7 +255,11 @@ class Tracker:
                                    'and .wind')
             body, draping, wind = mods
             self.body_surface = body.BodySurface(self.subject)
-            self.garment = draping.KinematicGarment(self.subject)
+            dp = self.params.draping
+            if dp is None:
+                # The studio's garments hang flared to their measured hem circumference.
+                dp = draping.DrapingParams(hem_flare=1.0)
+            self.garment = draping.KinematicGarment(self.subject, dp)
             self.wind_api = wind
         self.reset()
 
@@ -274,9 +327,15 @@ class Tracker:
                 views[ci] = view
                 part = camera_correspondences(view, cont, ci, p.both_directions,
                                               p.max_match_px * p.scale)
-                if len(part) and p.cloth_weight != 1.0:
+                if len(part) and (p.cloth_weight != 1.0 or p.cloth_sigma_px > 0):
+                    wc = np.full(len(part), p.cloth_weight)
+                    if p.cloth_sigma_px > 0:
+                        # The kinematic garment is only an approximation of the real one:
+                        # a cloth pair counts fully where the model matches the image.
+                        d = part.pixel_distance / (p.scale * p.cloth_sigma_px)
+                        wc = wc / (1.0 + d * d)
                     part.weight = np.where(part.segment >= posemod.CLOTH,
-                                           part.weight * p.cloth_weight, part.weight)
+                                           part.weight * wc, part.weight)
                 if len(part) and p.camera_sigma_px > 0:
                     # A camera that disagrees with the model everywhere (bad segmentation)
                     # counts less: Cauchy weight of its median pair distance.
@@ -298,7 +357,7 @@ class Tracker:
                 H += Hf
                 g += gf
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
-                                    solve or p.solve)
+                                    self._with_neutral(solve or p.solve, th))
             M, th = posemod.apply_step(M, th, dx, c)
             th = np.clip(th, self.lower, self.upper)
             if cloth is not None:
@@ -311,6 +370,23 @@ class Tracker:
                 converged = True
                 break
         return M, th, cloth, it, converged, views
+
+    def _with_neutral(self, solve, th):
+        """Return ``solve`` with the hip-rotation prior toward 0 for the current knees.
+
+        A straight leg's rotation about its own axis shows only at the foot, so its prior is
+        ``hip_rotation_neutral``; a bent knee swings the shank sideways with the rotation and
+        the prior fades as ``exp(-(knee / hip_rotation_knee_deg)^2)``.
+        """
+        p = self.params
+        if p.hip_rotation_neutral <= 0:
+            return solve
+        gate = np.ones(2)
+        if p.hip_rotation_knee_deg > 0:
+            gate = np.exp(-(th[self._knee] / math.radians(p.hip_rotation_knee_deg)) ** 2)
+        nw = np.zeros(kin.N_JOINTS)
+        nw[self._hip_rot] = p.hip_rotation_neutral * gate
+        return dataclasses.replace(solve, neutral_weight=nw)
 
     def _iou(self, view, cont):
         a = view.mask > 0
@@ -348,7 +424,9 @@ class Tracker:
         T = self._transforms(M, th)
         self.body_surface.update(T)
         wind = self.wind
-        cloth = self.garment.drape(T, self.body_surface, previous=cloth, wind=None,
+        # Cold drape per pass by default: deterministic, no hysteresis from earlier frames.
+        previous = cloth if p.warm_drape else None
+        cloth = self.garment.drape(T, self.body_surface, previous=previous, wind=None,
                                    iterations=p.drape_iterations)
         if p.wind_samples <= 0 or not with_wind:
             if wind is not None and wind.force > 0:
@@ -401,7 +479,7 @@ class Tracker:
             good[ci] = mask
         return good, bad
 
-    def track(self, silhouettes, stamp_ns=0):
+    def track(self, silhouettes, stamp_ns=0, images=None):
         """Track one frame.
 
         Parameters
@@ -409,6 +487,10 @@ class Tracker:
         silhouettes : dict
             Camera name -> (h, w) uint8 mask (nonzero = person) or None (camera missing).
         stamp_ns : int
+        images : dict, optional
+            Camera name -> (h, w, 3) RGB or (h, w) mono uint8 image of this frame.  Used only
+            to start the track (``init_from_images``): the standing-start pose is then found
+            from the images and this frame's silhouettes are not needed.
 
         Returns
         -------
@@ -422,6 +504,11 @@ class Tracker:
         reasons = list(bad)
         index = self.frame_index
         self.frame_index += 1
+        if (images and p.init_from_images and not self.initialized and self.initial is None
+                and any(v is not None for v in images.values())):
+            res = self._initialize_from_images(images, stamp_ns, index, t0, reasons)
+            if res is not None:
+                return res
         contours = {ci: (self.rig.cameras[ci], image_contour(self.rig.cameras[ci], m, p.scale))
                     for ci, m in masks.items()}
         timings['contours'] = time.perf_counter() - t0
@@ -431,7 +518,21 @@ class Tracker:
         outcome = OUTCOME_OK
         cloth = self.cloth
         total_iter = 0
+        was_tracking = self.initialized
         if not self.initialized:
+            # A person's silhouette never fills its bounding box: a box-like mask (e.g. a
+            # segmentation still at its initial rectangle) must not place the standing start.
+            boxy = [ci for ci, (cam, cont) in contours.items()
+                    if _box_fill(cont.mask) > p.init_max_box_fill]
+            if len(contours) - len(boxy) < 2:
+                return self._no_track(stamp_ns, index, t0, 'initialization deferred: '
+                                      f'{len(boxy)} of {len(contours)} silhouettes fill '
+                                      'their bounding box (not a person)')
+            for ci in boxy:
+                reasons.append(f'{self.rig.cameras[ci].name}: box-like silhouette, not used '
+                               'for initialization')
+                contours.pop(ci)
+                masks.pop(ci)
             t1 = time.perf_counter()
             M, th, cloth, ok = self._initialize({self.rig.cameras[ci].name: m
                                                  for ci, m in masks.items()}, contours)
@@ -462,29 +563,34 @@ class Tracker:
                     if v < p.camera_outlier_iou and len(contours) - len(dropped) > 2:
                         dropped.append(ci)
             elif med < p.lost_iou and self.initialized:
-                reasons.append(f'track lost (median IoU {med:.2f})')
+                reasons.append(f'prediction far off (median IoU {med:.2f})')
         for ci in dropped:
             reasons.append(f'{self.rig.cameras[ci].name}: silhouette outlier, dropped')
             contours.pop(ci)
         t1 = time.perf_counter()
-        converged = False
-        views = {}
-        n_pass = p.passes if self.garment is not None else 1
-        for k in range(n_pass):
-            M, th, cloth, it, converged, views = self._register(
-                M, th, cloth, contours, p.iterations, theta_prior)
-            total_iter += it
-            if self.garment is not None:
+        fit = self._solve_frame(M, th, cloth, contours, theta_prior, timings)
+        if was_tracking:
+            quality = self._quality(fit, contours)
+            if quality[0] < p.lost_iou or quality[1] > p.lost_residual_px:
                 t2 = time.perf_counter()
-                cloth, self.wind = self._drape(M, th, cloth, contours,
-                                               with_wind=(k == n_pass - 1))
-                timings['drape'] = timings.get('drape', 0.0) + time.perf_counter() - t2
-        if self.garment is not None:
-            # Final residuals with the draped cloth (one more correspondence pass).
-            M, th, cloth, it, conv2, views = self._register(M, th, cloth, contours, 1,
-                                                            theta_prior)
-            total_iter += it
-        timings['register'] = time.perf_counter() - t1 - timings.get('drape', 0.0)
+                better = self._recover(fit, quality, contours, timings)
+                timings['recover'] = time.perf_counter() - t2
+                if better is not None:
+                    fit, label, quality2 = better
+                    outcome = OUTCOME_REINITIALIZED
+                    reasons.append(f'track lost (median IoU {quality[0]:.2f}, residual '
+                                   f'{quality[1]:.1f} px): re-initialized from {label} '
+                                   f'(IoU {quality2[0]:.2f}, residual {quality2[1]:.1f} px)')
+                else:
+                    outcome = OUTCOME_DOUBTFUL
+                    reasons.append(f'track doubtful (median IoU {quality[0]:.2f}, residual '
+                                   f'{quality[1]:.1f} px): no better hypothesis')
+        M, th, cloth, total, converged, views = fit
+        if cloth is not None:
+            self.wind = cloth.wind
+        total_iter += total
+        timings['register'] = (time.perf_counter() - t1 - timings.get('drape', 0.0)
+                               - timings.get('recover', 0.0))
         residual = [model_residual_px(views[ci], contours[ci][1], p.scale)
                     if ci in views else float('nan') for ci in contours]
         finite = [r for r in residual if math.isfinite(r)]
@@ -498,6 +604,8 @@ class Tracker:
             outcome = OUTCOME_DOUBTFUL
         if not (np.all(np.isfinite(M)) and np.all(np.isfinite(th))):
             return self._no_track(stamp_ns, index, t0, 'pose estimate not finite')
+        if outcome == OUTCOME_REINITIALIZED:
+            self.history = []          # no velocity across a re-initialization
         self.history = (self.history + [(M.copy(), th.copy())])[-3:]
         self.cloth = cloth
         timings['total'] = time.perf_counter() - t0
@@ -510,6 +618,100 @@ class Tracker:
                           timings=timings)
         self.last = res
         return res
+
+    def _solve_frame(self, M, th, cloth, contours, theta_prior, timings, n_iter=None):
+        """Run the Fig. 5 passes (registration -> draping -> wind) from one starting pose.
+
+        Returns
+        -------
+        M, th, cloth, iterations, converged, views
+        """
+        p = self.params
+        n_iter = p.iterations if n_iter is None else n_iter
+        total = 0
+        converged = False
+        views = {}
+        n_pass = p.passes if self.garment is not None else 1
+        for k in range(n_pass):
+            M, th, cloth, it, converged, views = self._register(
+                M, th, cloth, contours, n_iter, theta_prior)
+            total += it
+            if self.garment is not None:
+                t2 = time.perf_counter()
+                cloth, self.wind = self._drape(M, th, cloth, contours,
+                                               with_wind=(k == n_pass - 1))
+                timings['drape'] = timings.get('drape', 0.0) + time.perf_counter() - t2
+        if self.garment is not None:
+            # Final residuals with the draped cloth (one more correspondence pass).
+            M, th, cloth, it, _, views = self._register(M, th, cloth, contours, 1, theta_prior)
+            total += it
+        return M, th, cloth, total, converged, views
+
+    def _quality(self, fit, contours):
+        """Return ``(median IoU, median contour residual px)`` of a fit over the cameras."""
+        views = fit[5]
+        ious, res = [], []
+        for ci, (cam, cont) in contours.items():
+            if ci not in views:
+                continue
+            ious.append(self._iou(views[ci], cont))
+            r = model_residual_px(views[ci], cont, self.params.scale)
+            if math.isfinite(r):
+                res.append(r)
+        if not ious:
+            return 0.0, float('inf')
+        return float(np.median(ious)), float(np.median(res)) if res else float('inf')
+
+    def _recover(self, fit, quality, contours, timings):
+        """Try other starting poses after a lost frame; return the best fit if it is better.
+
+        Hypotheses: the last tracked pose without the velocity prediction and the root placed
+        afresh over the visual hull (with the last joint angles), each also with the heading
+        turned by 180 degrees (a lower body is nearly front/back symmetric).  They are ranked
+        like the initialization's headings: silhouette IoU plus the fraction of the projected
+        feet inside the silhouettes.
+
+        Returns
+        -------
+        (fit, label, quality) or None
+        """
+        p = self.params
+        M0, th0 = self.history[-1]
+        pel = np.asarray(self.subject.joints['pelvis'])
+        masks = {self.rig.cameras[ci].name: cont.mask for ci, (cam, cont) in contours.items()}
+        bases = [('the last pose', M0.copy())]
+        if p.recover_from_hull:
+            hull = initmod.visual_hull(self.rig, masks, self.subject, p.init)
+            if len(hull):
+                Mh = M0.copy()
+                Mh[:2, 3] += np.median(hull[:, :2], axis=0) - (M0[:3, :3] @ pel + M0[:3, 3])[:2]
+                bases.append(('the visual hull', Mh))
+        starts = []
+        for label, M in bases:
+            starts.append((label, M))
+            c = M[:3, :3] @ pel + M[:3, 3]
+            flip = np.eye(4)
+            flip[:3, :3] = kin.rodrigues((0.0, 0.0, 1.0), math.pi)
+            flip[:3, 3] = c - flip[:3, :3] @ c
+            starts.append((label + ' turned by 180 deg', flip @ M))
+        # Front and back look alike in silhouettes: the feet decide, as at initialization.
+        scorer = initmod.SilhouetteScorer(self.rig, self.subject, masks, p.init.scale)
+
+        def score(f):
+            iou, feet = scorer.score(f[0], f[1])
+            return iou + p.init.feet_weight * feet
+
+        best = (score(fit), fit, None, quality)
+        for label, M in starts:
+            cloth = self._initial_cloth(M, th0, contours)
+            cand = self._solve_frame(M, th0.copy(), cloth, contours, None, timings,
+                                     n_iter=p.first_iterations)
+            sc = score(cand)
+            if sc > best[0] + 1e-3:
+                best = (sc, cand, label, self._quality(cand, contours))
+        if best[2] is None:
+            return None
+        return best[1], best[2], best[3]
 
     def _initialize(self, masks_by_name, contours):
         p = self.params
@@ -542,8 +744,45 @@ class Tracker:
             return None
         T = self._transforms(M, th)
         self.body_surface.update(T)
-        state = self.garment.initial_state(T)
-        return self.garment.drape(T, self.body_surface, previous=state, wind=None)
+        # A cold drape (from the horizontal start, the full iteration count): a warm start
+        # from the horizontal state would leave the strings sticking out.
+        return self.garment.drape(T, self.body_surface, previous=None, wind=None)
+
+    def _initialize_from_images(self, images, stamp_ns, index, t0, reasons):
+        """Start the track from the camera images (region-based, paper section 4 energy).
+
+        The standing-start pose maximizing the two-region energy of the projected model is
+        taken as this frame's estimate; the next frame registers from it against silhouettes
+        that the segmentation has by then extracted with this pose's shape prior.
+        Returns None (fall back to the silhouettes) when no pose is found.
+        """
+        from . import region_init
+        try:
+            if getattr(self, '_region_model', None) is None:
+                self._region_model = region_init.RegionModel(self.full_subject)
+            found = region_init.initialize_from_images(self.rig, self.full_subject, images,
+                                                       model=self._region_model)
+        except ValueError as e:
+            reasons.append(f'image initialization failed: {e}')
+            return None
+        M, th = found.initial
+        th = np.clip(th, self.lower, self.upper)
+        if not (np.all(np.isfinite(M)) and np.all(np.isfinite(th))):
+            return None
+        cloth = self._initial_cloth(M, th, {})
+        self.history = [(M.copy(), th.copy())]
+        self.cloth = cloth
+        reason = '; '.join(reasons + [
+            f'initialized from the camera images (region-based, heading margin '
+            f'{found.heading_margin:.0f})'])
+        used = [c.name for c in self.rig.cameras if images.get(c.name) is not None]
+        res = FrameResult(stamp_ns=stamp_ns, frame_index=index, M_root=M.copy(),
+                          theta=th.copy(), cloth=cloth, wind=self.wind, converged=True,
+                          outcome=OUTCOME_REINITIALIZED if index > 0 else OUTCOME_OK,
+                          reason=reason, cameras=used, residual_px=[math.nan] * len(used),
+                          timings={'init': found.time, 'total': time.perf_counter() - t0})
+        self.last = res
+        return res
 
     def _no_track(self, stamp_ns, index, t0, reason):
         """Return a FrameResult holding the best previous estimate (or the rest pose)."""

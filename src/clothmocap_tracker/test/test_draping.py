@@ -286,3 +286,31 @@ def test_shorts_follow_the_legs(shorts):
     assert np.all(st.segment[idx][g.grid.top[idx]] == kin.LEFT_THIGH)
     ratio, nr = _edge_ratio(g.drape(pose_transforms(s), body))
     assert ratio[nr:].max() < 1.0 + g.params.stretch_tolerance + 0.01
+
+
+def test_hem_flare_widens_the_hem_to_its_measure(skirt):
+    """With ``hem_flare`` the hanging tails swing out until the hem has its measured length."""
+    from clothmocap_tracker.draping import DrapingParams
+    s, body, g = skirt
+    T = pose_transforms(s)
+    plain = g.drape(T, body)
+    flared_g = KinematicGarment(s, DrapingParams(hem_flare=1.0))
+    flared = flared_g.drape(T, body)
+    b = g.grid.blocks[0]
+
+    def hem_perimeter(st):
+        ring = st.vertices[b.index(b.rings - 1, 0):b.index(b.rings - 1, 0) + b.columns]
+        return np.sum(np.linalg.norm(ring - np.roll(ring, 1, axis=0), axis=1))
+
+    target = s.garment.hem_circumference
+    assert hem_perimeter(plain) < 0.95 * target
+    assert abs(hem_perimeter(flared) - target) < 0.05 * target
+    # Fixed points and string lengths stay; nothing enters the body.
+    assert np.array_equal(flared.fixed, plain.fixed)
+    np.testing.assert_allclose(flared.vertices[plain.fixed], plain.vertices[plain.fixed])
+    e = g.grid.edges[g.grid.n_ring_edges:]
+    np.testing.assert_allclose(np.linalg.norm(flared.vertices[e[:, 1]] - flared.vertices[e[:, 0]],
+                                              axis=1),
+                               np.linalg.norm(plain.vertices[e[:, 1]] - plain.vertices[e[:, 0]],
+                                              axis=1), atol=1e-9)
+    assert body.signed_distance(flared.vertices).min() > 0.0

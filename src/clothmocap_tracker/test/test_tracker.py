@@ -156,6 +156,7 @@ def test_predict_prior_is_the_model_silhouette(scene):
 def test_skirt_is_tracked_through_the_cloth(scene):
     """Silhouettes of body + draped skirt: the cloth model beats fitting the body alone."""
     pytest.importorskip('clothmocap_tracker.draping')
+    from clothmocap_tracker.draping import DrapingParams
     from clothmocap_tracker.prior import model_mesh
     _, rig = scene
     s = ss.make_subject('skirt')
@@ -167,7 +168,9 @@ def test_skirt_is_tracked_through_the_cloth(scene):
                                                            F[len(s.faces):] - len(s.vertices))))
     err = {}
     for cloth in (True, False):
-        tr = Tracker(rig, s, TrackerParams(scale=1.0, use_cloth=cloth))
+        # The images show the plain kinematic drape (model_mesh): model that same garment.
+        tr = Tracker(rig, s, TrackerParams(scale=1.0, use_cloth=cloth,
+                                           draping=DrapingParams(hem_flare=0.0)))
         out = [tr.track(sil, i) for i, sil in enumerate(sils)]
         if cloth:
             assert all(r.cloth is not None and len(r.cloth.vertices) for r in out)
@@ -175,3 +178,48 @@ def test_skirt_is_tracked_through_the_cloth(scene):
         est = np.array([r.theta for r in out])
         err[cloth] = np.sqrt(np.mean(np.degrees(est - th)[:, [0, 3, 5, 8]] ** 2))
     assert err[True] < 6.0 and err[True] < err[False]
+
+
+def test_lost_track_is_recovered_and_reported(scene):
+    """A track thrown off (wrong place, heading turned) is re-initialized, not kept."""
+    from clothmocap_tracker.tracker import OUTCOME_REINITIALIZED
+    s, rig = scene
+    M, th = ss.walk(12, fps=30.0)
+    tr = Tracker(rig, s, TrackerParams(scale=1.0))
+    out = []
+    for i in range(len(M)):
+        if i == 6:
+            # Lose the track: the last estimate 0.4 m off and turned by 180 degrees.
+            wrong = ss.root_pose(0.4, 0.3, math.pi) @ tr.history[-1][0]
+            tr.history = [(wrong, tr.history[-1][1].copy())]
+        out.append(tr.track(ss.render(rig, s, M[i], th[i]), i))
+    assert out[6].outcome == OUTCOME_REINITIALIZED
+    assert 'track lost' in out[6].reason and 're-initialized from' in out[6].reason
+    pel = np.asarray(s.joints['pelvis'])
+    for r, m in zip(out[6:], M[6:]):
+        err = np.linalg.norm(r.M_root[:3, :3] @ pel + r.M_root[:3, 3] - m[:3, :3] @ pel
+                             - m[:3, 3])
+        assert err < 0.03
+        yaw = np.degrees(np.linalg.norm(kin.log_rotation(r.M_root[:3, :3] @ m[:3, :3].T)))
+        assert yaw < 8.0
+    assert all(r.outcome != OUTCOME_REINITIALIZED for r in out[7:])
+
+
+def test_box_like_silhouettes_do_not_initialize(scene):
+    """Filled rectangles (a segmentation at its initial box) defer the standing start."""
+    s, rig = scene
+    tr = Tracker(rig, s, TrackerParams(scale=1.0))
+    boxes = {}
+    for c in rig.cameras:
+        m = np.zeros((c.height, c.width), np.uint8)
+        m[40:200, 100:220] = 255
+        boxes[c.name] = m
+    res = tr.track(boxes, 0)
+    assert not tr.initialized and 'initialization deferred' in res.reason
+    assert np.all(np.isfinite(res.M_root))
+    M, th = ss.root_pose(0.1, 0.0, 0.5), np.zeros(kin.N_JOINTS)
+    res = tr.track(ss.render(rig, s, M, th), 1)
+    assert tr.initialized
+    pel = np.asarray(s.joints['pelvis'])
+    assert np.linalg.norm(res.M_root[:3, :3] @ pel + res.M_root[:3, 3]
+                          - (M[:3, :3] @ pel + M[:3, 3])) < 0.03
