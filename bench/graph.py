@@ -96,7 +96,9 @@ def run_inprocess(seq_dir, max_frames=None):
             masks[cam.name] = None if img is None else segmenters[cam.name].segment(
                 img, priors.get(cam.name))
         t2 = time.perf_counter()
-        result = tracker.track(masks, stamp)
+        images = None if tracker.initialized else {
+            c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+        result = tracker.track(masks, stamp, images=images)   # as the node: images start it
         priors = tracker.predict_priors()
         t_seg.append(t2 - t1)
         t_track.append(time.perf_counter() - t2)

@@ -8,6 +8,10 @@ stamp: ``joint_states`` (contract names, rad), ``root_pose`` (M_root, world), ``
 (clothmocap_msgs/ClothMesh), ``cloth_marker`` (visualization_msgs/Marker TRIANGLE_LIST), each
 camera's ``camK/shape_prior`` predicted for the next frame, and last ``tracking_status`` (it
 means "frame done").  Every frame gets a finite pose; doubt or failure is flagged in the status.
+
+With ``init_from_images`` (default) it also listens to ``camK/image_raw`` until the track has
+started: the standing-start pose is found from the images (region-based), since the first
+silhouettes, extracted before any shape prior exists, are too poor to initialize from.
 """
 
 import time
@@ -20,7 +24,8 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from shape_msgs.msg import MeshTriangle
@@ -29,6 +34,7 @@ from visualization_msgs.msg import Marker
 from clothmocap_core import kinematics as kin
 from clothmocap_core.errors import ContractError
 from clothmocap_core.rig import load_rig
+from clothmocap_core.sequence import image_to_array
 from clothmocap_core.subject import load_subject
 
 from .tracker import Tracker, TrackerParams
@@ -163,6 +169,9 @@ class TrackerNode(Node):
         self.declare_parameter('initial_joint_angles', [0.0], d(
             description='With initial_root_pose: the 10 joint angles, rad (a single value: '
             'zeros)'))
+        self.declare_parameter('init_from_images', defaults.init_from_images, d(
+            description='Start the track from the camera images (camK/image_raw, region-based) '
+            'instead of the first silhouettes'))
         for kind, (lo, hi) in kin.DEFAULT_LIMITS_DEG.items():
             self.declare_parameter(f'limits.{kind}', [lo, hi], d(
                 description=f'Joint limits of {kind}, degrees [lower, upper]'))
@@ -182,6 +191,7 @@ class TrackerNode(Node):
                                iterations=self.get_parameter('iterations').value,
                                use_cloth=self.get_parameter('use_cloth').value,
                                wind_samples=self.get_parameter('wind_samples').value,
+                               init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)
         initial = self._initial_pose()
@@ -206,7 +216,14 @@ class TrackerNode(Node):
         self.pending = {}          # stamp_ns -> {'t': first arrival, 'masks': {}, 'errors': []}
         self.last_done = None
         self.info_checked = set()
+        self.init_images = {}      # stamp_ns -> {camera: serialized Image}, before the track
         for cam in self.rig.cameras:
+            if self.tracker.params.init_from_images:
+                # Raw: nothing is deserialized once the track has started.
+                self.create_subscription(
+                    Image, f'{cam.name}/image_raw',
+                    lambda raw, name=cam.name: self._on_image(name, raw),
+                    qos_profile_sensor_data, raw=True)
             self.pub_prior[cam.name] = self.create_publisher(
                 Image, f'{cam.name}/shape_prior', qos, qos_overriding_options=qo())
             self.create_subscription(
@@ -268,6 +285,36 @@ class TrackerNode(Node):
                 f'{name}/camera_info: differs from rig.yaml ({msg.width}x{msg.height}); using '
                 'rig.yaml')
 
+    def _on_image(self, name, raw):
+        if self.tracker.initialized:
+            self.init_images.clear()
+            return
+        try:
+            msg = deserialize_message(raw, Image)
+        except Exception as e:  # a corrupt message: skip it
+            self.get_logger().warning(f'{name}/image_raw: cannot deserialize ({e})')
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        self.init_images.setdefault(stamp, {})[name] = msg
+        for old in sorted(self.init_images)[:-4]:     # keep the newest few frames
+            del self.init_images[old]
+
+    def _frame_images(self, stamp):
+        """Return this frame's camera images (for initialization), or None."""
+        if self.tracker.initialized or not self.tracker.params.init_from_images:
+            return None
+        images = {}
+        for name, msg in self.init_images.pop(stamp, {}).items():
+            cam = self.rig.camera(name)
+            try:
+                img = image_to_array(msg, where=f'{name}/image_raw')
+            except ContractError as e:
+                self.get_logger().warning(str(e))
+                continue
+            if img.shape[:2] == (cam.height, cam.width):
+                images[name] = img
+        return images or None
+
     def _on_silhouette(self, name, msg):
         stamp = stamp_to_ns(msg.header.stamp)
         if self.last_done is not None and stamp <= self.last_done:
@@ -301,7 +348,7 @@ class TrackerNode(Node):
         entry = self.pending.pop(stamp)
         t0 = time.perf_counter()
         masks = {c.name: entry['masks'].get(c.name) for c in self.rig.cameras}
-        result = self.tracker.track(masks, stamp)
+        result = self.tracker.track(masks, stamp, images=self._frame_images(stamp))
         header = entry['header']
         header.frame_id = self.rig.frame_id
         self.pub_joints.publish(joint_state_msg(result.theta, header))
