@@ -101,26 +101,18 @@ def summary(err):
 
 
 class SegmenterSource:
-    """The real pipeline's silhouettes: one level-set Segmenter per camera with shape priors."""
+    """The real pipeline's silhouettes: one level-set Segmenter per camera with shape priors.
 
-    def __init__(self, seq, n_plate=12):
+    As in the node graph: no background plate (the contract has none, and a plate built from
+    the sequence would look at future frames); the segmenters learn online, and the tracker
+    starts from the camera images (``images`` is set).
+    """
+
+    images = True
+
+    def __init__(self, seq):
         from clothmocap_segmentation.levelset import Segmenter
-        rig = seq.rig
-        n = len(seq.info.stamps) if hasattr(seq, 'info') else 100
-        step = max(1, n // n_plate)
-        plate = {c.name: [] for c in rig.cameras}
-        for i, (_, frame) in enumerate(seqio.iter_frames(seq.bag_dir, rig, ('image_raw',))):
-            if i % step:
-                continue
-            for c in rig.cameras:
-                img = frame.get((c.name, 'image_raw'))
-                if img is not None and len(plate[c.name]) < n_plate:
-                    plate[c.name].append(img)
-        self.segs = {}
-        for c in rig.cameras:
-            self.segs[c.name] = Segmenter(c.width, c.height)
-            if plate[c.name]:
-                self.segs[c.name].learn_background(plate[c.name])
+        self.segs = {c.name: Segmenter(c.width, c.height) for c in seq.rig.cameras}
 
     def __call__(self, frame, priors):
         out = {}
@@ -152,8 +144,11 @@ def track_sequence(frames, rig, subject, params, source, stamps_gt):
     for stamp, frame in frames:
         priors = tracker.predict_priors() if tracker.initialized else {}
         sil = source(frame, priors)
+        images = None
+        if getattr(source, 'images', False) and not tracker.initialized:
+            images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
         t0 = time.perf_counter()
-        res = tracker.track(sil, int(stamp))
+        res = tracker.track(sil, int(stamp), images=images)
         times.append(time.perf_counter() - t0)
         outcomes.append(res.outcome)
         n_frames += 1
