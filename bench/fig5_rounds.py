@@ -1,0 +1,115 @@
+#!/usr/bin/env python3
+"""Experiment: the paper's Fig. 5 loop inside each frame, in one process.
+
+The node graph segments each frame once, against the shape prior the tracker *predicted* from
+the previous frame, and then registers.  Once the subject moves, the segmentation follows the
+lagging prediction and the track drifts.  Fig. 5 of the paper iterates segmentation and
+registration within a frame until steady.  This script measures that on a sequence:
+
+1. segment every camera against the predicted prior with a weak prior weight (``--lambda1``);
+2. track;
+3. rasterize the model at the new estimate, segment the same images again (from the
+   segmenters' state before this frame) with ``--lambda2`` and track again from the tracker's
+   state before this frame; repeat for ``--rounds`` rounds in all.
+
+It prints per-frame silhouette IoU and errors, then RMS of the root position (pelvis joint),
+knee and hip flexion.  ``--rounds 1 --lambda1 0.2`` is what ``clothmocap run`` does today.
+
+Usage::
+
+    python bench/fig5_rounds.py bags/skirt_walking --frames 120 --rounds 3 --lambda1 0.09
+"""
+
+import argparse
+import copy
+import dataclasses
+import time
+
+import numpy as np
+
+from clothmocap_core.sequence import iter_frames, load_sequence, read_ground_truth
+from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
+from clothmocap_tracker.projection import project_model
+from clothmocap_tracker.tracker import Tracker, TrackerParams
+
+#: Tracker attributes that one extra registration round must not advance.
+TRACK_STATE = ('history', 'cloth', 'wind', 'frame_index', 'last', 'defects')
+
+
+def _segment_all(rig, segmenters, frame, priors, gt_masks):
+    masks, ious = {}, []
+    for cam in rig.cameras:
+        masks[cam.name] = segmenters[cam.name].segment(frame.get((cam.name, 'image_raw')),
+                                                       priors.get(cam.name))
+        g, a = gt_masks[cam.name], masks[cam.name] > 0
+        ious.append((a & g).sum() / max((a | g).sum(), 1))
+    return masks, float(np.mean(ious))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('seq', help='sequence directory with ground truth')
+    ap.add_argument('--frames', type=int, default=60)
+    ap.add_argument('--rounds', type=int, default=3, help='segment+track rounds per frame')
+    ap.add_argument('--lambda1', type=float, default=0.09,
+                    help='prior weight of the first round (against the prediction)')
+    ap.add_argument('--lambda2', type=float, default=0.2,
+                    help='prior weight of the later rounds (against the current estimate)')
+    args = ap.parse_args()
+
+    seq = load_sequence(args.seq, check_images=False)
+    rig = seq.rig
+    gt = read_ground_truth(seq.bag_dir)
+    gi = {int(t): k for k, t in enumerate(gt['stamps'])}
+    p1 = dataclasses.replace(LevelSetParams(), prior_lambda=args.lambda1)
+    p2 = dataclasses.replace(LevelSetParams(), prior_lambda=args.lambda2)
+    segmenters = {c.name: Segmenter(c.width, c.height, p1) for c in rig.cameras}
+    tracker = Tracker(rig, seq.subject, TrackerParams())
+    pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
+    priors, errors, ious = {}, [], []
+    t0 = time.perf_counter()
+    frames = iter_frames(seq.bag_dir, rig, topics=('image_raw', 'ground_truth/mask'))
+    for k, (stamp, frame) in enumerate(frames):
+        if k >= args.frames:
+            break
+        gt_masks = {c.name: frame[(c.name, 'ground_truth/mask')] > 0 for c in rig.cameras}
+        before = copy.deepcopy(segmenters) if args.rounds > 1 and tracker.initialized else None
+        masks, iou = _segment_all(rig, segmenters, frame, priors, gt_masks)
+        images = None if tracker.initialized else {
+            c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+        if before is not None:
+            for r in range(args.rounds - 1):
+                state = {a: copy.copy(getattr(tracker, a)) for a in TRACK_STATE}
+                res = tracker.track(masks, stamp)
+                V, F, S = tracker._model(res.M_root, res.theta, res.cloth)
+                current = {c.name: project_model(c, V, F, S, 1.0, with_contour=False).mask
+                           for c in rig.cameras}
+                for a, v in state.items():
+                    setattr(tracker, a, v)
+                segmenters = copy.deepcopy(before) if r < args.rounds - 2 else before
+                for s in segmenters.values():
+                    s.params = p2
+                masks, iou = _segment_all(rig, segmenters, frame, current, gt_masks)
+                for s in segmenters.values():
+                    s.params = p1
+        res = tracker.track(masks, stamp, images=images)
+        priors = tracker.predict_priors()
+        k_gt = gi[int(stamp)]
+        G, th = gt['M_root'][k_gt], gt['theta'][k_gt]
+        dp = np.linalg.norm((res.M_root @ pelvis - G @ pelvis)[:3]) * 1000.0
+        e = np.degrees(res.theta - th)
+        errors.append([dp, e[3], e[8], e[0], e[5]])
+        ious.append(iou)
+        if k % 5 == 0:
+            print(f'{k:4d} IoU {iou:.3f} root {dp:6.1f} mm knee {e[3]:6.1f} {e[8]:6.1f} '
+                  f'hip flexion {e[0]:6.1f} {e[5]:6.1f} deg', flush=True)
+    E = np.array(errors)
+    print(f'{args.seq}: {len(E)} frames, rounds {args.rounds}, lambda {args.lambda1}/'
+          f'{args.lambda2}: root RMS {np.sqrt((E[:, 0] ** 2).mean()):.1f} mm, knee RMS '
+          f'{np.sqrt((E[:, 1:3] ** 2).mean()):.2f} deg, hip flexion RMS '
+          f'{np.sqrt((E[:, 3:5] ** 2).mean()):.2f} deg, mean IoU {np.mean(ious):.3f}, '
+          f'{(time.perf_counter() - t0) / max(len(E), 1):.2f} s/frame')
+
+
+if __name__ == '__main__':
+    main()
