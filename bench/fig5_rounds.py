@@ -8,9 +8,9 @@ registration within a frame until steady.  This script measures that on a sequen
 
 1. segment every camera against the predicted prior with a weak prior weight (``--lambda1``);
 2. track;
-3. rasterize the model at the new estimate, segment the same images again (from the
-   segmenters' state before this frame) with ``--lambda2`` and track again from the tracker's
-   state before this frame; repeat for ``--rounds`` rounds in all.
+3. rasterize the model at the new estimate, segment the same images again with ``--lambda2``
+   and track again from the tracker's state before this frame; repeat for ``--rounds`` rounds
+   in all (:class:`clothmocap_tracker.inframe.InFrameLoop`, as the tracker node does).
 
 It prints per-frame silhouette IoU and errors, then RMS of the root position (pelvis joint),
 knee and hip flexion.  ``--rounds 1 --lambda1 0.2`` is what ``clothmocap run`` does today.
@@ -21,7 +21,6 @@ Usage::
 """
 
 import argparse
-import copy
 import dataclasses
 import time
 
@@ -29,11 +28,8 @@ import numpy as np
 
 from clothmocap_core.sequence import iter_frames, load_sequence, read_ground_truth
 from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-from clothmocap_tracker.projection import project_model
+from clothmocap_tracker.inframe import InFrameLoop
 from clothmocap_tracker.tracker import Tracker, TrackerParams
-
-#: Tracker attributes that one extra registration round must not advance.
-TRACK_STATE = ('history', 'cloth', 'wind', 'frame_index', 'last', 'defects')
 
 
 def _segment_all(rig, segmenters, frame, priors, gt_masks):
@@ -62,9 +58,9 @@ def main():
     gt = read_ground_truth(seq.bag_dir)
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
     p1 = dataclasses.replace(LevelSetParams(), prior_lambda=args.lambda1)
-    p2 = dataclasses.replace(LevelSetParams(), prior_lambda=args.lambda2)
     segmenters = {c.name: Segmenter(c.width, c.height, p1) for c in rig.cameras}
     tracker = Tracker(rig, seq.subject, TrackerParams())
+    loop = InFrameLoop(tracker, rounds=args.rounds - 1, prior_lambda=args.lambda2)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     priors, errors, ious = {}, [], []
     t0 = time.perf_counter()
@@ -73,26 +69,14 @@ def main():
         if k >= args.frames:
             break
         gt_masks = {c.name: frame[(c.name, 'ground_truth/mask')] > 0 for c in rig.cameras}
-        before = copy.deepcopy(segmenters) if args.rounds > 1 and tracker.initialized else None
         masks, iou = _segment_all(rig, segmenters, frame, priors, gt_masks)
-        images = None if tracker.initialized else {
-            c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        if before is not None:
-            for r in range(args.rounds - 1):
-                state = {a: copy.copy(getattr(tracker, a)) for a in TRACK_STATE}
-                res = tracker.track(masks, stamp)
-                V, F, S = tracker._model(res.M_root, res.theta, res.cloth)
-                current = {c.name: project_model(c, V, F, S, 1.0, with_contour=False).mask
-                           for c in rig.cameras}
-                for a, v in state.items():
-                    setattr(tracker, a, v)
-                segmenters = copy.deepcopy(before) if r < args.rounds - 2 else before
-                for s in segmenters.values():
-                    s.params = p2
-                masks, iou = _segment_all(rig, segmenters, frame, current, gt_masks)
-                for s in segmenters.values():
-                    s.params = p1
-        res = tracker.track(masks, stamp, images=images)
+        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+        res = loop.track(masks, stamp, images=images)
+        refined = getattr(res, 'refined', None)
+        if refined:
+            iou = float(np.mean([((refined[n] > 0) & g).sum() / max(((refined[n] > 0) | g).sum(),
+                                                                    1)
+                                 for n, g in gt_masks.items() if refined.get(n) is not None]))
         priors = tracker.predict_priors()
         k_gt = gi[int(stamp)]
         G, th = gt['M_root'][k_gt], gt['theta'][k_gt]

@@ -82,6 +82,8 @@ def run_inprocess(seq_dir, max_frames=None):
     rig = seq.rig
     segmenters = {c.name: Segmenter(c.width, c.height, LevelSetParams()) for c in rig.cameras}
     tracker = Tracker(rig, seq.subject, TrackerParams())
+    from clothmocap_tracker.inframe import InFrameLoop
+    loop = InFrameLoop(tracker)          # the tracker node's defaults (refine_rounds 2)
     stamps, theta, roots = [], [], {}
     priors = {}
     t_seg, t_track = [], []
@@ -96,9 +98,8 @@ def run_inprocess(seq_dir, max_frames=None):
             masks[cam.name] = None if img is None else segmenters[cam.name].segment(
                 img, priors.get(cam.name))
         t2 = time.perf_counter()
-        images = None if tracker.initialized else {
-            c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        result = tracker.track(masks, stamp, images=images)   # as the node: images start it
+        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+        result = loop.track(masks, stamp, images=images)   # as the node: start, then refine
         priors = tracker.predict_priors()
         t_seg.append(t2 - t1)
         t_track.append(time.perf_counter() - t2)

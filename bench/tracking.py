@@ -136,6 +136,9 @@ def gt_source(frame, priors, names):
 def track_sequence(frames, rig, subject, params, source, stamps_gt):
     """Run the tracker over a frame iterator; return estimates aligned with the GT stamps."""
     tracker = Tracker(rig, subject, params)
+    from clothmocap_tracker.inframe import InFrameLoop
+    # The real pipeline refines each frame as the tracker node does; GT masks need no rounds.
+    loop = InFrameLoop(tracker, rounds=2 if getattr(source, 'images', False) else 0)
     index = {int(t): i for i, t in enumerate(stamps_gt)}
     F = len(stamps_gt)
     theta = np.full((F, kin.N_JOINTS), np.nan)
@@ -145,10 +148,10 @@ def track_sequence(frames, rig, subject, params, source, stamps_gt):
         priors = tracker.predict_priors() if tracker.initialized else {}
         sil = source(frame, priors)
         images = None
-        if getattr(source, 'images', False) and not tracker.initialized:
+        if getattr(source, 'images', False):
             images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
         t0 = time.perf_counter()
-        res = tracker.track(sil, int(stamp), images=images)
+        res = loop.track(sil, int(stamp), images=images)
         times.append(time.perf_counter() - t0)
         outcomes.append(res.outcome)
         n_frames += 1

@@ -64,6 +64,10 @@ class LevelSetParams:
     prior_lambda : float
         Shape prior weight ``lambda`` of the term ``lambda (Phi - Phi0)^2``. Where the data term
         is saturated the contour can leave the prior's by ``H'(0) llr_clip / (2 lambda)``.
+        The default suits a prior *predicted* from the previous frame (the node graph's first
+        round): at 0.2 the contour cannot follow a moving leg and the track drifts, above
+        ~0.1 likewise; the tracker's in-frame refinement uses 0.2 against the model at the
+        current estimate (``bench/fig5_rounds.py``).
     prior_reach : float
         ``Phi0`` is clipped to ``+- prior_reach * band``: the pull of the prior is bounded, and
         pixels farther than that outside the prior update the background model.
@@ -141,7 +145,7 @@ class LevelSetParams:
     iterations: int = 16
     first_iterations: int = 60
     nu: float = 0.5
-    prior_lambda: float = 0.2
+    prior_lambda: float = 0.09
     prior_reach: float = 4.0
     bins: int = 16
     hist_sigma: float = 1.0

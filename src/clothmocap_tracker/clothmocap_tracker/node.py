@@ -12,6 +12,10 @@ means "frame done").  Every frame gets a finite pose; doubt or failure is flagge
 With ``init_from_images`` (default) it also listens to ``camK/image_raw`` until the track has
 started: the standing-start pose is found from the images (region-based), since the first
 silhouettes, extracted before any shape prior exists, are too poor to initialize from.
+With ``refine_rounds`` > 0 (default 2) it keeps listening: each frame is refined by the paper's
+Fig. 5 loop (:mod:`.inframe`): the images are segmented again with the model at the current
+estimate as shape prior and registered again.  The recorded ``camK/silhouette`` stays the
+segmentation nodes' first-round output.
 """
 
 import time
@@ -37,6 +41,7 @@ from clothmocap_core.rig import load_rig
 from clothmocap_core.sequence import image_to_array
 from clothmocap_core.subject import load_subject
 
+from .inframe import InFrameLoop
 from .tracker import Tracker, TrackerParams
 
 GARMENT_CODES = {'none': ClothMesh.GARMENT_NONE, 'skirt': ClothMesh.GARMENT_SKIRT,
@@ -169,6 +174,13 @@ class TrackerNode(Node):
         self.declare_parameter('initial_joint_angles', [0.0], d(
             description='With initial_root_pose: the 10 joint angles, rad (a single value: '
             'zeros)'))
+        self.declare_parameter('refine_rounds', 2, d(
+            description='Fig. 5 rounds per frame: re-segment camK/image_raw with the model at the '
+            'current estimate and register again (0: one pass on the received silhouettes)',
+            integer_range=[IntegerRange(from_value=0, to_value=10, step=1)]))
+        self.declare_parameter('refine_prior_lambda', 0.2, d(
+            description='Shape prior weight of the refinement segmentations',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
         self.declare_parameter('init_from_images', defaults.init_from_images, d(
             description='Start the track from the camera images (camK/image_raw, region-based) '
             'instead of the first silhouettes'))
@@ -194,6 +206,8 @@ class TrackerNode(Node):
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)
+        self.loop = InFrameLoop(self.tracker, self.get_parameter('refine_rounds').value,
+                                self.get_parameter('refine_prior_lambda').value)
         initial = self._initial_pose()
         if initial is not None:
             self.tracker.reset(initial)
@@ -216,9 +230,9 @@ class TrackerNode(Node):
         self.pending = {}          # stamp_ns -> {'t': first arrival, 'masks': {}, 'errors': []}
         self.last_done = None
         self.info_checked = set()
-        self.init_images = {}      # stamp_ns -> {camera: serialized Image}, before the track
+        self.init_images = {}      # stamp_ns -> {camera: Image}, while images are needed
         for cam in self.rig.cameras:
-            if self.tracker.params.init_from_images:
+            if self._wants_images(initialized=False):
                 # Raw: nothing is deserialized once the track has started.
                 self.create_subscription(
                     Image, f'{cam.name}/image_raw',
@@ -285,8 +299,16 @@ class TrackerNode(Node):
                 f'{name}/camera_info: differs from rig.yaml ({msg.width}x{msg.height}); using '
                 'rig.yaml')
 
+    def _wants_images(self, initialized=None):
+        """Return whether camera images are needed (to start the track, or to refine)."""
+        if initialized is None:
+            initialized = self.tracker.initialized
+        if self.loop.rounds > 0:
+            return True
+        return self.tracker.params.init_from_images and not initialized
+
     def _on_image(self, name, raw):
-        if self.tracker.initialized:
+        if not self._wants_images():
             self.init_images.clear()
             return
         try:
@@ -300,8 +322,8 @@ class TrackerNode(Node):
             del self.init_images[old]
 
     def _frame_images(self, stamp):
-        """Return this frame's camera images (for initialization), or None."""
-        if self.tracker.initialized or not self.tracker.params.init_from_images:
+        """Return this frame's camera images (to start the track or refine it), or None."""
+        if not self._wants_images():
             return None
         images = {}
         for name, msg in self.init_images.pop(stamp, {}).items():
@@ -348,7 +370,7 @@ class TrackerNode(Node):
         entry = self.pending.pop(stamp)
         t0 = time.perf_counter()
         masks = {c.name: entry['masks'].get(c.name) for c in self.rig.cameras}
-        result = self.tracker.track(masks, stamp, images=self._frame_images(stamp))
+        result = self.loop.track(masks, stamp, images=self._frame_images(stamp))
         header = entry['header']
         header.frame_id = self.rig.frame_id
         self.pub_joints.publish(joint_state_msg(result.theta, header))

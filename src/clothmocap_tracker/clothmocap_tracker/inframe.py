@@ -1,0 +1,95 @@
+"""The paper's Fig. 5 loop within one frame: segmentation <-> registration until steady.
+
+Fig. 5 of the paper iterates, per frame, silhouette extraction (pose constant), registration of
+legs and cloth (segmentation constant), draping and wind.  The node graph segments each frame
+once, against the shape prior the tracker *predicted* from the previous frame; once the subject
+moves, that segmentation follows the lagging prediction and the track drifts (measured with
+``bench/fig5_rounds.py``: first 40 frames of shorts_walking, knee RMS 25.5 deg with one round,
+1.9 deg with three).  :class:`InFrameLoop` adds the missing rounds: after a registration it
+rasterizes the model at the *current* estimate, segments the same images again with that shape
+prior and registers again from the state the tracker had before the frame.
+
+Pure module (no rclpy); the tracker node and the benchmarks share it.
+"""
+
+import copy
+import dataclasses
+
+from .projection import project_model
+
+#: Tracker attributes that a refinement round must not advance (one frame, one update).
+TRACK_STATE = ('history', 'cloth', 'wind', 'frame_index', 'last', 'defects')
+
+
+class InFrameLoop:
+    """Refine each frame by re-segmenting with the model at the current estimate.
+
+    Parameters
+    ----------
+    tracker : clothmocap_tracker.tracker.Tracker
+    rounds : int
+        Extra segmentation + registration rounds per frame (0: the plain single pass).
+    prior_lambda : float
+        Shape prior weight of the refinement segmentations; the prior is then the model at the
+        current estimate, so it can be trusted more than the prediction of the first round.
+    """
+
+    def __init__(self, tracker, rounds=2, prior_lambda=0.2):
+        self.tracker = tracker
+        self.rounds = int(rounds)
+        self.prior_lambda = float(prior_lambda)
+        self.segmenters = {}
+
+    def _segmenter(self, cam):
+        seg = self.segmenters.get(cam.name)
+        if seg is None:
+            from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
+            params = dataclasses.replace(LevelSetParams(), prior_lambda=self.prior_lambda)
+            seg = self.segmenters[cam.name] = Segmenter(cam.width, cam.height, params)
+        return seg
+
+    def current_priors(self, result):
+        """Return the model silhouette at ``result``'s estimate per camera, (h, w) uint8."""
+        tr = self.tracker
+        V, F, S = tr._model(result.M_root, result.theta, result.cloth)
+        return {c.name: project_model(c, V, F, S, 1.0, with_contour=False).mask
+                for c in tr.rig.cameras}
+
+    def track(self, silhouettes, stamp_ns, images=None):
+        """Track one frame with ``rounds`` refinement rounds.
+
+        Parameters
+        ----------
+        silhouettes : dict
+            Camera name -> (h, w) uint8 mask from the first segmentation (or None).
+        stamp_ns : int
+        images : dict, optional
+            Camera name -> (h, w, 3) RGB or (h, w) mono uint8 image of this frame.  Without
+            images (or before the track has started) this is a plain :meth:`Tracker.track`.
+
+        Returns
+        -------
+        FrameResult
+            Of the last round; ``silhouettes`` of the last round in ``refined``.
+        """
+        tr = self.tracker
+        if not tr.initialized or self.rounds <= 0 or not images:
+            return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
+        masks = dict(silhouettes)
+        for _ in range(self.rounds):
+            state = {a: copy.copy(getattr(tr, a)) for a in TRACK_STATE}
+            res = tr.track(masks, stamp_ns)
+            priors = self.current_priors(res)
+            for a, v in state.items():
+                setattr(tr, a, v)
+            for cam in tr.rig.cameras:
+                img = images.get(cam.name)
+                if img is None or masks.get(cam.name) is None:
+                    continue          # a camera missing or rejected in the first round
+                try:
+                    masks[cam.name] = self._segmenter(cam).segment(img, priors[cam.name])
+                except ValueError:
+                    masks[cam.name] = None
+        res = tr.track(masks, stamp_ns)
+        res.refined = masks
+        return res

@@ -1,0 +1,56 @@
+"""The in-frame Fig. 5 loop: re-segmenting with the current estimate corrects lagging silhouettes."""
+
+import numpy as np
+
+from clothmocap_tracker import synthetic_scene as ss
+from clothmocap_tracker.inframe import InFrameLoop
+from clothmocap_tracker.tracker import Tracker, TrackerParams
+
+
+def _images(rig, masks, rng):
+    """Colour images of the silhouettes: a red person on a textured grey-green background."""
+    out = {}
+    for cam in rig.cameras:
+        h, w = cam.height, cam.width
+        tiles = rng.integers(60, 200, size=(h // 8 + 1, w // 8 + 1, 3))
+        bg = np.kron(tiles, np.ones((8, 8, 1)))[:h, :w] * np.array([0.6, 1.0, 0.7])
+        img = np.where(masks[cam.name][..., None] > 0, np.array([210.0, 50.0, 40.0]), bg)
+        out[cam.name] = np.clip(img + rng.normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    return out
+
+
+def _lagging(masks, dx):
+    """The first round's silhouettes: the truth shifted sideways (a prior that lags)."""
+    return {n: np.roll(m, dx, axis=1) for n, m in masks.items()}
+
+
+def _run(rounds, rig, subject, frames):
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+    M0, th0 = frames[0][0], frames[0][1]
+    tr.reset(initial=(M0, th0))
+    loop = InFrameLoop(tr, rounds=rounds)
+    rng = np.random.default_rng(3)
+    errs = []
+    for k, (M, th) in enumerate(frames):
+        truth = ss.render(rig, subject, M, th)
+        res = loop.track(_lagging(truth, 0 if k == 0 else 7), k * 40_000_000,
+                         images=_images(rig, truth, rng))
+        assert res.frame_index == k and tr.frame_index == k + 1
+        pel = subject.joints['pelvis']
+        errs.append(np.linalg.norm((res.M_root[:3, :3] @ pel + res.M_root[:3, 3])
+                                   - (M[:3, :3] @ pel + M[:3, 3])))
+    return np.array(errs), tr
+
+
+def test_refinement_rounds_correct_lagging_silhouettes():
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M, th = ss.walk(6)
+    frames = list(zip(M, th))
+    plain, _ = _run(0, rig, subject, frames)
+    refined, tr = _run(2, rig, subject, frames)
+    # One update of the track per frame, whatever the rounds.
+    assert len(tr.history) <= 3 and tr.frame_index == len(frames)
+    # The 7 px lag (about 8 cm at 3.6 m) pulls the plain pass off; the rounds recover the pose.
+    assert plain[1:].mean() > 0.03
+    assert refined[1:].mean() < 0.5 * plain[1:].mean()
