@@ -15,6 +15,9 @@
   <depend>visualization_msgs</depend>
   <depend>clothmocap_msgs</depend>
   <depend>clothmocap_core</depend>
+  <exec_depend>clothmocap_core</exec_depend>
+  <!-- the in-frame Fig. 5 loop re-segments with the level set (clothmocap_tracker.inframe) -->
+  <exec_depend>clothmocap_segmentation</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
