@@ -44,7 +44,9 @@ def _segment_all(rig, segmenters, frame, priors, gt_masks):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('seq', help='sequence directory with ground truth')
+    ap.add_argument('seq', nargs='?', default='bags/shorts_walking',
+                    help='sequence directory with ground truth (default: %(default)s, '
+                    'from make bags)')
     ap.add_argument('--frames', type=int, default=60)
     ap.add_argument('--rounds', type=int, default=3, help='segment+track rounds per frame')
     ap.add_argument('--lambda1', type=float, default=0.09,
