@@ -10,6 +10,7 @@ image regions the model misses).
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -140,34 +141,96 @@ def camera_correspondences(view, contour, camera_index, both_directions=True, ma
     -------
     Correspondences
     """
-    parts = []
     if contour.tree is None or len(view.contour) == 0:
         return _concat([])
-    mxy = view.contour[::step]
-    d, i = contour.tree.query(mxy)
-    keep = d <= max_px
-    if view.normal is not None and min_cos > -1.0:
-        keep &= np.sum(view.normal[::step] * contour.normal[i], axis=1) >= min_cos
-    if keep.any():
-        k = int(keep.sum())
-        parts.append(Correspondences(
-            view.points[::step][keep], view.segment[::step][keep], contour.n[i[keep]],
-            contour.m[i[keep]], contour.a[i[keep]], np.full(k, 1.0 / k),
-            np.full(k, camera_index, np.int64), d[keep]))
+    step = max(int(step), 1)
+    d1, i1 = contour.tree.query(view.contour[::step])
     if both_directions:
-        mtree = cKDTree(view.contour)
-        ixy = contour.xy[::step]
-        d, j = mtree.query(ixy)
-        keep = d <= max_px
-        if view.normal is not None and min_cos > -1.0:
-            keep &= np.sum(view.normal[j] * contour.normal[::step], axis=1) >= min_cos
-        if keep.any():
-            k = int(keep.sum())
-            sel = np.nonzero(keep)[0] * step
-            parts.append(Correspondences(
-                view.points[j[keep]], view.segment[j[keep]], contour.n[sel], contour.m[sel],
-                contour.a[sel], np.full(k, 1.0 / k), np.full(k, camera_index, np.int64), d[keep]))
-    return _concat(parts)
+        d2, j2 = cKDTree(view.contour).query(contour.xy[::step])
+    else:
+        d2, j2 = np.zeros(0), np.zeros(0, np.int64)
+    use_normal = view.normal is not None and min_cos > -1.0
+    mnormal = view.normal if use_normal else np.zeros((len(view.contour), 2))
+    out = _pairs(d1, i1.astype(np.int64), d2, j2.astype(np.int64),
+                 np.ascontiguousarray(view.points, dtype=np.float64),
+                 np.ascontiguousarray(view.segment, dtype=np.int64),
+                 np.ascontiguousarray(mnormal, dtype=np.float64),
+                 np.ascontiguousarray(contour.normal, dtype=np.float64),
+                 contour.n, contour.m, contour.a, float(max_px), float(min_cos), use_normal,
+                 step, int(camera_index))
+    return Correspondences(*out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairs(d1, i1, d2, j2, mpoints, mseg, mnormal, inormal, n, m, a, max_px, min_cos,
+           use_normal, step, camera):
+    """Select and gather the pairs of both directions (see camera_correspondences).
+
+    ``d1, i1``: nearest image contour pixel of every ``step``-th model contour pixel;
+    ``d2, j2``: nearest model contour pixel of every ``step``-th image contour pixel.  A pair
+    is kept within ``max_px`` and, with ``use_normal``, when its outward normals agree
+    (cosine ``>= min_cos``).  Each direction's weights sum to 1.
+
+    Returns
+    -------
+    points, segment, n, m, a, weight, camera, pixel_distance
+        As the fields of :class:`Correspondences` (model -> image pairs first).
+    """
+    k1 = d1.shape[0]
+    k2 = d2.shape[0]
+    keep1 = np.zeros(k1, dtype=np.bool_)
+    keep2 = np.zeros(k2, dtype=np.bool_)
+    c1 = 0
+    for r in range(k1):
+        if d1[r] <= max_px:
+            mi, ii = r * step, i1[r]
+            if (not use_normal or mnormal[mi, 0] * inormal[ii, 0]
+                    + mnormal[mi, 1] * inormal[ii, 1] >= min_cos):
+                keep1[r] = True
+                c1 += 1
+    c2 = 0
+    for r in range(k2):
+        if d2[r] <= max_px:
+            mi, ii = j2[r], r * step
+            if (not use_normal or mnormal[mi, 0] * inormal[ii, 0]
+                    + mnormal[mi, 1] * inormal[ii, 1] >= min_cos):
+                keep2[r] = True
+                c2 += 1
+    k = c1 + c2
+    P = np.empty((k, 3))
+    S = np.empty(k, dtype=np.int64)
+    N = np.empty((k, 3))
+    Mo = np.empty((k, 3))
+    A = np.empty((k, 3))
+    W = np.empty(k)
+    C = np.full(k, camera, dtype=np.int64)
+    D = np.empty(k)
+    o = 0
+    for r in range(k1):
+        if keep1[r]:
+            mi, ii = r * step, i1[r]
+            for c in range(3):
+                P[o, c] = mpoints[mi, c]
+                N[o, c] = n[ii, c]
+                Mo[o, c] = m[ii, c]
+                A[o, c] = a[ii, c]
+            S[o] = mseg[mi]
+            W[o] = 1.0 / c1
+            D[o] = d1[r]
+            o += 1
+    for r in range(k2):
+        if keep2[r]:
+            mi, ii = j2[r], r * step
+            for c in range(3):
+                P[o, c] = mpoints[mi, c]
+                N[o, c] = n[ii, c]
+                Mo[o, c] = m[ii, c]
+                A[o, c] = a[ii, c]
+            S[o] = mseg[mi]
+            W[o] = 1.0 / c2
+            D[o] = d2[r]
+            o += 1
+    return P, S, N, Mo, A, W, C, D
 
 
 def model_residual_px(view, contour, scale):

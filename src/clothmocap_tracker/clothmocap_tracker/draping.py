@@ -752,22 +752,27 @@ class KinematicGarment:
 
 # --------------------------------------------------------------------------- kernels
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _swing(px, py, pz, xx, xy, xz, step):
+def _swing(px, py, pz, xx, xy, xz, step, cos_step, sin_step):
     """Rotate p about the joint through fixed point x by the draping step toward hanging.
 
     The joint axis is the horizontal direction from x to p turned by 90 degrees about the
     vertical, ``n = z x u``; rotating by ``alpha`` moves p down in its vertical plane through
     x.  The step is clamped at the vertical below x, where the swing comes to rest.
+    ``cos_step, sin_step`` are ``cos(step), sin(step)`` (the common case, computed once).
     """
     dx, dy, dz = px - xx, py - xy, pz - xz
     a = np.sqrt(dx * dx + dy * dy)
     if a < 1e-9:
         return False, px, py, pz
     phi = np.arctan2(a, -dz)
-    al = min(step, phi)
-    if al < 1e-9:
-        return False, px, py, pz
-    ca, sa = np.cos(al), np.sin(al)
+    if step <= phi:
+        if step < 1e-9:
+            return False, px, py, pz
+        ca, sa = cos_step, sin_step
+    else:
+        if phi < 1e-9:
+            return False, px, py, pz
+        ca, sa = np.cos(phi), np.sin(phi)
     a2 = a * ca + dz * sa
     b2 = dz * ca - a * sa
     f = a2 / a
@@ -813,6 +818,7 @@ def _drape_kernel(V, fixed, seg, sd, strings, string_length, iterations, step, t
     query); it is updated in place.
     """
     n_str = strings.shape[0]
+    cs, ss = np.cos(step), np.sin(step)
     for _ in range(iterations):
         moved = 0
         for c in range(n_str):
@@ -827,7 +833,7 @@ def _drape_kernel(V, fixed, seg, sd, strings, string_length, iterations, step, t
                     A -= 1
                 iA = strings[c, A]
                 ok, qx, qy, qz = _swing(V[iL, 0], V[iL, 1], V[iL, 2],
-                                        V[iA, 0], V[iA, 1], V[iA, 2], step)
+                                        V[iA, 0], V[iA, 1], V[iA, 2], step, cs, ss)
                 if ok:
                     d2 = sdf_point(qx, qy, qz, R, t, origins, dims, offsets, data, h,
                                    present, depth)[0]
@@ -841,7 +847,7 @@ def _drape_kernel(V, fixed, seg, sd, strings, string_length, iterations, step, t
             xx, xy, xz = V[ip, 0], V[ip, 1], V[ip, 2]
             for r in range(L + 1, n):
                 i = strings[c, r]
-                ok, qx, qy, qz = _swing(V[i, 0], V[i, 1], V[i, 2], xx, xy, xz, step)
+                ok, qx, qy, qz = _swing(V[i, 0], V[i, 1], V[i, 2], xx, xy, xz, step, cs, ss)
                 if not ok:
                     continue
                 moved += 1

@@ -19,6 +19,7 @@ is applied with the exponential map and the joint limits are enforced by an acti
 from dataclasses import dataclass
 import math
 
+import numba
 import numpy as np
 
 from clothmocap_core import kinematics as kin
@@ -40,20 +41,6 @@ CHAIN_MASK = np.zeros((2 * len(kin.SEGMENTS), kin.N_JOINTS), dtype=bool)
 for _s, _chain in enumerate(kin.SEGMENT_CHAIN):
     CHAIN_MASK[_s, list(_chain)] = True
     CHAIN_MASK[CLOTH + _s, [j for j in _chain if j not in CLOTH_EXCLUDED]] = True
-
-
-def _exp_zero_pitch(w, q, theta):
-    """Return ``exp(theta xi^)`` of the zero-pitch twist with unit axis ``w`` through ``q``."""
-    x, y, z = w
-    c, s = math.cos(theta), math.sin(theta)
-    C = 1.0 - c
-    R = np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-                  [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-                  [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
-    E = np.eye(4)
-    E[:3, :3] = R
-    E[:3, 3] = q - R @ q
-    return E
 
 
 def world_joint_axes(M_root, theta, twists):
@@ -78,20 +65,57 @@ def world_joint_axes(M_root, theta, twists):
     T = np.empty((len(kin.SEGMENTS), 4, 4))
     w = np.empty((kin.N_JOINTS, 3))
     q = np.empty((kin.N_JOINTS, 3))
-    M_root = np.asarray(M_root, dtype=np.float64)
-    for s in range(len(kin.SEGMENTS)):
-        parent = kin.SEGMENT_PARENT[s]
-        A = M_root if parent < 0 else T[parent]
-        for j in kin.SEGMENT_JOINTS[s]:
-            wj = twists[j, :3] / np.linalg.norm(twists[j, :3])
-            v = twists[j, 3:]
-            qj = np.array([wj[1] * v[2] - wj[2] * v[1], wj[2] * v[0] - wj[0] * v[2],
-                           wj[0] * v[1] - wj[1] * v[0]])   # axis point nearest the origin
-            w[j] = A[:3, :3] @ wj
-            q[j] = A[:3, :3] @ qj + A[:3, 3]
-            A = A @ _exp_zero_pitch(wj, qj, float(theta[j]))
-        T[s] = A
+    _world_joint_axes(np.ascontiguousarray(M_root, dtype=np.float64),
+                      np.ascontiguousarray(theta, dtype=np.float64),
+                      np.ascontiguousarray(twists, dtype=np.float64),
+                      _SEG_PARENT, _SEG_JOINT_START, _SEG_JOINTS, w, q, T)
     return w, q, T
+
+
+# The kinematic tree as flat arrays for the kernel: segment s has the joints
+# _SEG_JOINTS[_SEG_JOINT_START[s]:_SEG_JOINT_START[s + 1]], in order.
+_SEG_PARENT = np.array(kin.SEGMENT_PARENT, dtype=np.int64)
+_SEG_JOINT_START = np.cumsum([0] + [len(j) for j in kin.SEGMENT_JOINTS]).astype(np.int64)
+_SEG_JOINTS = np.array([j for js in kin.SEGMENT_JOINTS for j in js], dtype=np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _world_joint_axes(M_root, theta, twists, parent, start, joints, w, q, T):
+    """Forward kinematics with the world joint axes (in place; see world_joint_axes)."""
+    A = np.empty((4, 4))
+    E = np.empty((4, 4))
+    B = np.empty((4, 4))
+    for s in range(parent.shape[0]):
+        if parent[s] < 0:
+            A[:, :] = M_root
+        else:
+            A[:, :] = T[parent[s]]
+        for k in range(start[s], start[s + 1]):
+            j = joints[k]
+            nw = np.sqrt(twists[j, 0] ** 2 + twists[j, 1] ** 2 + twists[j, 2] ** 2)
+            x, y, z = twists[j, 0] / nw, twists[j, 1] / nw, twists[j, 2] / nw
+            v0, v1, v2 = twists[j, 3], twists[j, 4], twists[j, 5]
+            # The axis point nearest the origin: q = w x v.
+            q0, q1, q2 = y * v2 - z * v1, z * v0 - x * v2, x * v1 - y * v0
+            for i in range(3):
+                w[j, i] = A[i, 0] * x + A[i, 1] * y + A[i, 2] * z
+                q[j, i] = A[i, 0] * q0 + A[i, 1] * q1 + A[i, 2] * q2 + A[i, 3]
+            # exp(theta xi^) of the zero-pitch twist (Rodrigues), as _exp_zero_pitch.
+            c, sn = math.cos(theta[j]), math.sin(theta[j])
+            C = 1.0 - c
+            E[0, 0], E[0, 1], E[0, 2] = c + x * x * C, x * y * C - z * sn, x * z * C + y * sn
+            E[1, 0], E[1, 1], E[1, 2] = y * x * C + z * sn, c + y * y * C, y * z * C - x * sn
+            E[2, 0], E[2, 1], E[2, 2] = z * x * C - y * sn, z * y * C + x * sn, c + z * z * C
+            E[0, 3] = q0 - (E[0, 0] * q0 + E[0, 1] * q1 + E[0, 2] * q2)
+            E[1, 3] = q1 - (E[1, 0] * q0 + E[1, 1] * q1 + E[1, 2] * q2)
+            E[2, 3] = q2 - (E[2, 0] * q0 + E[2, 1] * q1 + E[2, 2] * q2)
+            E[3, 0], E[3, 1], E[3, 2], E[3, 3] = 0.0, 0.0, 0.0, 1.0
+            for i in range(4):
+                for m in range(4):
+                    B[i, m] = (A[i, 0] * E[0, m] + A[i, 1] * E[1, m] + A[i, 2] * E[2, m]
+                               + A[i, 3] * E[3, m])
+            A[:, :] = B
+        T[s] = A
 
 
 def _cross(a, b):
@@ -141,6 +165,79 @@ def jacobian(X, segment, n, w_axes, q_axes, center):
     cols *= CHAIN_MASK[segment][..., None]
     A[:, :, N_ROOT:] = cols.transpose(0, 2, 1)
     return A
+
+
+def tangent_rows(X, segment, n, a, w_axes, q_axes, center):
+    """Return the point-line rows of :func:`jacobian` in the contour basis ``(a x n, a)``.
+
+    Row ``k`` is ``(a_k x n_k) . A_k`` and row ``K + k`` is ``a_k . A_k`` with ``A_k`` the
+    (3, N_PARAMS) block of :func:`jacobian` (the across- and along-contour components of
+    ``n x delta``), computed without forming ``A``.
+
+    Parameters
+    ----------
+    X, segment, n, w_axes, q_axes, center
+        As for :func:`jacobian`.
+    a : (K, 3) float
+        Contour normal direction of each line (``Correspondences.a``).
+
+    Returns
+    -------
+    (2 K, N_PARAMS) float64
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    out = np.empty((2 * len(X), N_PARAMS))
+    _tangent_rows(X, np.ascontiguousarray(segment, dtype=np.int64),
+                  np.ascontiguousarray(n, dtype=np.float64),
+                  np.ascontiguousarray(a, dtype=np.float64),
+                  np.ascontiguousarray(w_axes, dtype=np.float64),
+                  np.ascontiguousarray(q_axes, dtype=np.float64),
+                  np.asarray(center, dtype=np.float64), CHAIN_MASK, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _tangent_rows(X, segment, n, a, w_axes, q_axes, center, chain, out):
+    """Fill ``out`` (2 K, N_PARAMS) with the rows of :func:`tangent_rows` (in place)."""
+    K = X.shape[0]
+    nj = w_axes.shape[0]
+    for k in range(K):
+        nx, ny, nz = n[k, 0], n[k, 1], n[k, 2]
+        ax, ay, az = a[k, 0], a[k, 1], a[k, 2]
+        bx, by, bz = ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx   # a x n
+        dx, dy, dz = X[k, 0] - center[0], X[k, 1] - center[1], X[k, 2] - center[2]
+        nd = nx * dx + ny * dy + nz * dz
+        # omega columns: A[i, p] = nd delta_ip - d_i n_p
+        bd = bx * dx + by * dy + bz * dz
+        ad = ax * dx + ay * dy + az * dz
+        out[k, 0] = bx * nd - bd * nx
+        out[k, 1] = by * nd - bd * ny
+        out[k, 2] = bz * nd - bd * nz
+        out[K + k, 0] = ax * nd - ad * nx
+        out[K + k, 1] = ay * nd - ad * ny
+        out[K + k, 2] = az * nd - ad * nz
+        # v columns: b . (n x e_p), the rows of hat(n) weighted by b.
+        out[k, 3] = by * nz - bz * ny
+        out[k, 4] = bz * nx - bx * nz
+        out[k, 5] = bx * ny - by * nx
+        out[K + k, 3] = ay * nz - az * ny
+        out[K + k, 4] = az * nx - ax * nz
+        out[K + k, 5] = ax * ny - ay * nx
+        s = segment[k]
+        for j in range(nj):
+            if not chain[s, j]:
+                out[k, N_ROOT + j] = 0.0
+                out[K + k, N_ROOT + j] = 0.0
+                continue
+            ux = X[k, 0] - q_axes[j, 0]
+            uy = X[k, 1] - q_axes[j, 1]
+            uz = X[k, 2] - q_axes[j, 2]
+            wx, wy, wz = w_axes[j, 0], w_axes[j, 1], w_axes[j, 2]
+            cx, cy, cz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+            # column n x c
+            ex, ey, ez = ny * cz - nz * cy, nz * cx - nx * cz, nx * cy - ny * cx
+            out[k, N_ROOT + j] = bx * ex + by * ey + bz * ez
+            out[K + k, N_ROOT + j] = ax * ex + ay * ey + az * ez
 
 
 def point_jacobian(X, segment, w_axes, q_axes, center):
@@ -258,7 +355,6 @@ def normal_equations(corr, M_root, theta, twists, center, params=SolveParams(), 
         w_axes, q_axes, _ = world_joint_axes(M_root, theta, twists)
     else:
         w_axes, q_axes = axes
-    A = jacobian(corr.points, corr.segment, corr.n, w_axes, q_axes, center)
     r = residual(corr.points, corr.n, corr.m)
     dist = np.linalg.norm(r, axis=1)
     delta = max(params.huber_scale * float(np.median(dist)) if len(dist) else 0.0,
@@ -267,7 +363,8 @@ def normal_equations(corr, M_root, theta, twists, center, params=SolveParams(), 
     wt = corr.weight * robust
     a = getattr(corr, 'a', None)
     if a is None or params.tangent_weight >= 1.0:
-        A2 = A.reshape(-1, N_PARAMS)
+        A2 = jacobian(corr.points, corr.segment, corr.n, w_axes, q_axes, center).reshape(
+            -1, N_PARAMS)
         w3 = np.repeat(wt, 3)
         rr = r.reshape(-1)
     else:
@@ -275,7 +372,7 @@ def normal_equations(corr, M_root, theta, twists, center, params=SolveParams(), 
         # image contour shows along a x n, one along the contour along a, and n x delta has no
         # component along n.  The along-contour row gets the smaller tangent weight.
         b1 = _cross(a, corr.n)
-        A2 = np.concatenate([np.einsum('ki,kip->kp', b1, A), np.einsum('ki,kip->kp', a, A)])
+        A2 = tangent_rows(corr.points, corr.segment, corr.n, a, w_axes, q_axes, center)
         rr = np.concatenate([np.sum(b1 * r, axis=1), np.sum(a * r, axis=1)])
         w3 = np.concatenate([wt, wt * params.tangent_weight])
     Aw = A2 * w3[:, None]

@@ -10,6 +10,7 @@ model point ``X`` of the point-line constraint.
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from clothmocap_core.raster import rasterize
@@ -110,6 +111,112 @@ def contour_normals(mask, xy, sigma=1.5):
     return np.where(norm > 1e-9, u / np.maximum(norm, 1e-9), 0.0)
 
 
+def project_working(camera, vertices, scale):
+    """Project world points to working-resolution pixel coordinates.
+
+    The same as ``to_working(camera.project(vertices)[0], scale)`` (plumb_bob distortion), in
+    one pass.
+
+    Parameters
+    ----------
+    camera : clothmocap_core.rig.Camera
+    vertices : (n, 3) float
+        World points.
+    scale : float
+
+    Returns
+    -------
+    uv : (n, 2) float64
+        Working-resolution pixel coordinates.
+    depth : (n,) float64
+        Camera-frame z (``<= 0``: behind the camera, ``uv`` meaningless).
+    """
+    X = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    uv = np.empty((len(X), 2))
+    depth = np.empty(len(X))
+    _project_points(X, np.ascontiguousarray(camera.R, dtype=np.float64),
+                    np.ascontiguousarray(camera.t, dtype=np.float64).reshape(3),
+                    np.ascontiguousarray(camera.K, dtype=np.float64),
+                    np.ascontiguousarray(camera.D, dtype=np.float64).reshape(5),
+                    float(scale), uv, depth)
+    return uv, depth
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_points(X, R, t, K, D, scale, uv, depth):
+    """Pinhole projection with plumb_bob distortion to working pixels (as Camera.project)."""
+    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+    for i in range(X.shape[0]):
+        xc = X[i, 0] * R[0, 0] + X[i, 1] * R[0, 1] + X[i, 2] * R[0, 2] + t[0]
+        yc = X[i, 0] * R[1, 0] + X[i, 1] * R[1, 1] + X[i, 2] * R[1, 2] + t[1]
+        zc = X[i, 0] * R[2, 0] + X[i, 1] * R[2, 1] + X[i, 2] * R[2, 2] + t[2]
+        depth[i] = zc
+        z = 1e-9 if abs(zc) < 1e-9 else zc
+        x = xc / z
+        y = yc / z
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        v = K[1, 1] * yd + K[1, 2]
+        uv[i, 0] = (u + 0.5) * scale - 0.5
+        uv[i, 1] = (v + 0.5) * scale - 0.5
+
+
+@numba.njit(cache=True, nogil=True)
+def _lift_contour(mask, tri, uv, depth, faces, V, vseg, xy, points, segment):
+    """Find the model contour pixels and lift them to 3D surface points.
+
+    Contour pixels (row-major) are inside pixels with a 4-neighbour outside or on the image
+    border (as :func:`contour_pixels`) that a triangle covers in the z-buffer; each gets the
+    perspective-correct barycentric surface point of its front-most triangle and the segment
+    of that triangle's vertex with the largest weight.  Returns the number of pixels written
+    to ``xy``, ``points``, ``segment`` (sized for the worst case by the caller).
+    """
+    h, w = mask.shape
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if mask[y, x] == 0:
+                continue
+            if not (x == 0 or y == 0 or x == w - 1 or y == h - 1 or mask[y, x - 1] == 0
+                    or mask[y, x + 1] == 0 or mask[y - 1, x] == 0 or mask[y + 1, x] == 0):
+                continue
+            f = tri[y, x]
+            if f < 0:
+                continue
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            px, py = float(x), float(y)
+            x0, y0 = uv[a, 0], uv[a, 1]
+            x1, y1 = uv[b, 0], uv[b, 1]
+            x2, y2 = uv[c, 0], uv[c, 1]
+            area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+            if abs(area) < 1e-12:
+                area = 1e-12
+            b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) / area
+            b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) / area
+            b2 = 1.0 - b0 - b1
+            b0 = min(max(b0, 0.0), 1.0) / max(depth[a], 1e-9)
+            b1 = min(max(b1, 0.0), 1.0) / max(depth[b], 1e-9)
+            b2 = min(max(b2, 0.0), 1.0) / max(depth[c], 1e-9)
+            s = max(b0 + b1 + b2, 1e-300)
+            b0, b1, b2 = b0 / s, b1 / s, b2 / s
+            for j in range(3):
+                points[k, j] = b0 * V[a, j] + b1 * V[b, j] + b2 * V[c, j]
+            # argmax, the first of equal weights
+            top = a
+            if b1 > b0 and b1 >= b2:
+                top = b
+            elif b2 > b0 and b2 > b1:
+                top = c
+            segment[k] = vseg[top]
+            xy[k, 0] = x
+            xy[k, 1] = y
+            k += 1
+    return k
+
+
 def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_contour=True):
     """Rasterize a world-frame model and lift its contour pixels to 3D surface points.
 
@@ -132,37 +239,24 @@ def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_conto
     """
     w = int(round(camera.width * scale))
     h = int(round(camera.height * scale))
-    uv, depth = camera.project(vertices)
-    uv = to_working(uv, scale)
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    uv, depth = project_working(camera, V, scale)
     if not with_contour:
         mask = rasterize(uv, depth, faces, w, h)
         empty = np.zeros((0, 2), np.int64)
         return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
-    mask, _, tri = rasterize(uv, depth, faces, w, h, zbuffer=True)
-    _, xy = contour_pixels(mask)
-    f = tri[xy[:, 1], xy[:, 0]]
-    ok = f >= 0
-    xy, f = xy[ok], f[ok]
-    F = np.asarray(faces)[f]
-    p = uv[F]                                   # (k, 3, 2)
-    x, y = xy[:, 0].astype(np.float64), xy[:, 1].astype(np.float64)
-    # Screen-space barycentric weights of the pixel centre.
-    x0, y0 = p[:, 0, 0], p[:, 0, 1]
-    x1, y1 = p[:, 1, 0], p[:, 1, 1]
-    x2, y2 = p[:, 2, 0], p[:, 2, 1]
-    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-    area = np.where(np.abs(area) < 1e-12, 1e-12, area)
-    b0 = ((x1 - x) * (y2 - y) - (x2 - x) * (y1 - y)) / area
-    b1 = ((x2 - x) * (y0 - y) - (x0 - x) * (y2 - y)) / area
-    b = np.clip(np.stack([b0, b1, 1.0 - b0 - b1], axis=1), 0.0, 1.0)
-    # Perspective correction: interpolate with weights b_i / z_i.
-    z = np.maximum(depth[F], 1e-9)
-    b = b / z
-    b /= np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
-    V = np.asarray(vertices, dtype=np.float64)
-    points = np.einsum('ki,kij->kj', b, V[F])
-    segment = np.asarray(vertex_segment)[F[np.arange(len(F)), np.argmax(b, axis=1)]]
-    return ModelView(mask, xy, points, segment.astype(np.int64), contour_normals(mask, xy))
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    mask, _, tri = rasterize(uv, depth, F, w, h, zbuffer=True)
+    # Every contour pixel has an outside 4-neighbour: at most one per pixel on the
+    # boundary of the filled region, bounded by the number of filled pixels.
+    n_max = min(int(np.count_nonzero(mask)), w * h)
+    xy = np.empty((n_max, 2), np.int64)
+    points = np.empty((n_max, 3))
+    segment = np.empty(n_max, np.int64)
+    k = _lift_contour(mask, tri, uv, depth, F, V,
+                      np.ascontiguousarray(vertex_segment, dtype=np.int64), xy, points, segment)
+    xy, points, segment = xy[:k], points[:k], segment[:k]
+    return ModelView(mask, xy, points, segment, contour_normals(mask, xy))
 
 
 def decimate(vertices, faces, segment, cell):

@@ -8,7 +8,8 @@ segmentation and pose held constant (section 4, figure 5); :func:`wind_samples` 
 candidate set and :func:`apply_wind` the cheap deformation to evaluate.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+import functools
 
 import numba
 import numpy as np
@@ -97,10 +98,9 @@ def apply_wind(state, wind, body, step_deg=2.0, contact_threshold=None, thicknes
     ClothState
         A new state with ``wind`` set and ``calm`` the input state.
     """
-    from .draping import DrapingParams
     if wind is None or wind.force == 0.0 or len(state.vertices) == 0:
         return state
-    dp = DrapingParams()
+    dp = _draping_defaults()
     threshold = dp.contact_threshold if contact_threshold is None else contact_threshold
     thick = dp.thickness if thickness is None else thickness
     g = state.rest_grid
@@ -113,11 +113,16 @@ def apply_wind(state, wind, body, step_deg=2.0, contact_threshold=None, thicknes
                  wind.direction[1], wind.force / n_sub, n_sub, threshold, thick,
                  *body.kernel_args())
     _hang_segments(fixed, seg, g.strings, g.string_length)
-    out = state.copy()
-    out.vertices, out.fixed, out.segment, out.distance = V, fixed, seg, sd
-    out.wind = wind
-    out.calm = state.calm if state.calm is not None else state
-    return out
+    return replace(state, vertices=V, fixed=fixed, segment=seg, distance=sd,
+                   transforms=state.transforms.copy(), wind=wind,
+                   calm=state.calm if state.calm is not None else state)
+
+
+@functools.lru_cache(maxsize=1)
+def _draping_defaults():
+    """Return the default DrapingParams (built once: its validation is not free)."""
+    from .draping import DrapingParams
+    return DrapingParams()
 
 
 @numba.njit(cache=True, nogil=True)

@@ -163,3 +163,60 @@ def test_world_joint_axes_follow_the_chain():
     # The hip rotation axis (rest: -z) is carried by flexion and abduction (adjoint).
     R = Rotation.from_rotvec(np.array([0, -1.0, 0]) * np.pi / 2).as_matrix()
     assert np.allclose(w[2], R @ np.array([0, 0, -1.0]), atol=1e-12)
+
+
+def _world_joint_axes_reference(M_root, theta, twists):
+    """Forward kinematics and world joint axes in plain numpy (twist_exp per joint)."""
+    T = np.empty((len(kin.SEGMENTS), 4, 4))
+    w = np.empty((kin.N_JOINTS, 3))
+    q = np.empty((kin.N_JOINTS, 3))
+    for s in range(len(kin.SEGMENTS)):
+        parent = kin.SEGMENT_PARENT[s]
+        A = np.asarray(M_root, float) if parent < 0 else T[parent]
+        for j in kin.SEGMENT_JOINTS[s]:
+            wj = twists[j, :3] / np.linalg.norm(twists[j, :3])
+            qj = np.cross(wj, twists[j, 3:])
+            w[j] = A[:3, :3] @ wj
+            q[j] = A[:3, :3] @ qj + A[:3, 3]
+            A = A @ kin.twist_exp(twists[j], theta[j])
+        T[s] = A
+    return w, q, T
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_world_joint_axes_kernel_matches_reference(seed):
+    rng = np.random.default_rng(seed)
+    s = ss.make_subject()
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    M[:3, 3] = rng.normal(size=3)
+    th = rng.uniform(-1.0, 1.0, kin.N_JOINTS)
+    w, q, T = P.world_joint_axes(M, th, s.twists)
+    w0, q0, T0 = _world_joint_axes_reference(M, th, s.twists)
+    assert np.allclose(w, w0, atol=1e-12) and np.allclose(q, q0, atol=1e-12)
+    assert np.allclose(T, T0, atol=1e-12)
+    assert np.allclose(T, kin.segment_transforms(M, th, s.twists), atol=1e-12)
+    # A point on each joint's world axis stays put under a rotation about that axis.
+    for j in range(kin.N_JOINTS):
+        R = Rotation.from_rotvec(w[j] * 0.3).as_matrix()
+        p = q[j] + 0.2 * w[j]
+        assert np.allclose((p - q[j]) @ R.T + q[j], p)
+
+
+def test_tangent_rows_are_the_contour_components_of_the_jacobian():
+    rng = np.random.default_rng(4)
+    s = ss.make_subject()
+    k = 200
+    X = rng.normal(size=(k, 3)) * 0.3
+    seg = rng.integers(0, 2 * len(kin.SEGMENTS), k)
+    n = rng.normal(size=(k, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    a = np.cross(n, rng.normal(size=(k, 3)))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    w, q, _ = P.world_joint_axes(np.eye(4), rng.uniform(-0.5, 0.5, kin.N_JOINTS), s.twists)
+    c = np.array([0.1, -0.2, 0.9])
+    A = P.jacobian(X, seg, n, w, q, c)
+    rows = P.tangent_rows(X, seg, n, a, w, q, c)
+    assert rows.shape == (2 * k, P.N_PARAMS)
+    assert np.allclose(rows[:k], np.einsum('ki,kip->kp', np.cross(a, n), A), atol=1e-12)
+    assert np.allclose(rows[k:], np.einsum('ki,kip->kp', a, A), atol=1e-12)
