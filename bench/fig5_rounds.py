@@ -42,6 +42,17 @@ def _segment_all(rig, segmenters, frame, priors, gt_masks):
     return masks, float(np.mean(ious))
 
 
+def _overrides(items):
+    """Return {name: value} from NAME=VALUE strings (values parsed as YAML)."""
+    import yaml
+    out = {}
+    for item in items:
+        name, _, text = item.partition('=')
+        value = yaml.safe_load(text)
+        out[name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('seq', nargs='?', default='bags/shorts_walking',
@@ -53,16 +64,23 @@ def main():
                     help='prior weight of the first round (against the prediction)')
     ap.add_argument('--lambda2', type=float, default=0.2,
                     help='prior weight of the later rounds (against the current estimate)')
+    ap.add_argument('--seg-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override LevelSetParams fields (all rounds)')
+    ap.add_argument('--tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override TrackerParams fields')
     args = ap.parse_args()
+    seg_set = _overrides(args.seg_set)
+    tracker_set = _overrides(args.tracker_set)
 
     seq = load_sequence(args.seq, check_images=False)
     rig = seq.rig
     gt = read_ground_truth(seq.bag_dir)
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
-    p1 = dataclasses.replace(LevelSetParams(), prior_lambda=args.lambda1)
+    p1 = dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1)
     segmenters = {c.name: Segmenter(c.width, c.height, p1) for c in rig.cameras}
-    tracker = Tracker(rig, seq.subject, TrackerParams())
-    loop = InFrameLoop(tracker, rounds=args.rounds - 1, prior_lambda=args.lambda2)
+    tracker = Tracker(rig, seq.subject, TrackerParams(**tracker_set))
+    loop = InFrameLoop(tracker, rounds=args.rounds - 1, prior_lambda=args.lambda2,
+                       seg_params=LevelSetParams(**seg_set))
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     priors, errors, ious = {}, [], []
     t0 = time.perf_counter()

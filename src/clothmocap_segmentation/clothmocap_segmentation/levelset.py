@@ -112,8 +112,11 @@ class LevelSetParams:
         Largest plausible silhouette (fraction of the image area); larger means a lost track.
     fault_fraction : float
         If more than this fraction of the known background differs from the model, the frame is
-        treated as faulted: it is segmented but neither the background model nor the warm-start
-        state is updated from it.
+        treated as faulted: neither the background model nor the warm-start state is updated
+        from it (:attr:`Segmenter.last_faulted`).
+    empty_when_faulted : bool
+        Return an empty silhouette for a faulted frame (a dark or corrupted image holds no
+        evidence; a contour kept there would only copy the shape prior back to the tracker).
     track_reach : float
         Largest motion of the contour between frames considered by the warm start.
     data_init : bool
@@ -139,6 +142,8 @@ class LevelSetParams:
         person (own result and prior) is background.
     match_sigma : float
         Colour tolerance (rms levels) for an observation to join a background mode.
+    background_memory : float
+        Frames over which a background colour mode that stopped showing fades (0 = never).
     """
 
     scale: float = 1.0
@@ -166,6 +171,7 @@ class LevelSetParams:
     min_area: float = 0.002
     max_area: float = 0.6
     fault_fraction: float = 0.5
+    empty_when_faulted: bool = True
     track_reach: float = 24.0
     data_init: bool = True
     background_online: bool = True
@@ -175,6 +181,7 @@ class LevelSetParams:
     stable_frames: float = 30.0
     outside_frames: float = 2.0
     match_sigma: float = 12.0
+    background_memory: float = 0.0
 
     _RANGES = {
         'scale': (0.1, 1.0), 'iterations': (0, 1000), 'first_iterations': (0, 5000),
@@ -188,7 +195,7 @@ class LevelSetParams:
         'change_threshold': (0.1, 1000.0), 'min_area': (0.0, 0.5), 'max_area': (0.01, 1.0),
         'fault_fraction': (0.0, 1.0), 'track_reach': (1.0, 200.0), 'background_every': (1, 100),
         'shadow_min': (0.0, 1.0), 'stable_frames': (1.0, 1e6), 'outside_frames': (1.0, 1e6),
-        'match_sigma': (1.0, 128.0),
+        'match_sigma': (1.0, 128.0), 'background_memory': (0.0, 1e6),
     }
 
     def __post_init__(self):
@@ -598,7 +605,7 @@ def resize_mask(mask, size):
 
 
 def _observe_modes_py(obs, outside, inside, colour, var, count, evidence, known, mean, var_out,
-                      match2, rate_cap, sigma_min2, n_stable, n_outside, outside_gain):
+                      match2, rate_cap, sigma_min2, n_stable, n_outside, outside_gain, decay):
     """Fused per-pixel update of the stable-colour modes (see :meth:`BackgroundModel.observe`).
 
     For each pixel: the observation joins the nearest mode within ``match2`` (running mean
@@ -606,7 +613,9 @@ def _observe_modes_py(obs, outside, inside, colour, var, count, evidence, known,
     or replaces the weakest mode; observations ``inside`` the person count 1e-3. The
     background is the mode of highest score
     ``count + outside_gain * evidence``; it is known once its evidence reaches ``n_outside`` or
-    its count ``n_stable``.
+    its count ``n_stable``.  The count and evidence of the modes the observation did not join
+    are multiplied by ``decay`` (a colour that stopped showing, e.g. a person who stood there
+    and left, fades out instead of staying background forever).
     """
     h, w, k_modes = count.shape
     for y in range(h):
@@ -636,6 +645,11 @@ def _observe_modes_py(obs, outside, inside, colour, var, count, evidence, known,
                 if nd < best_nd:
                     best = k
                     best_nd = nd
+            if decay < 1.0:
+                for k in range(k_modes):
+                    if k != best:
+                        count[y, x, k] *= decay
+                        evidence[y, x, k] *= decay
             if best >= 0:
                 n = count[y, x, best] + seen
                 r = 1.0 / min(max(n, 1.0), rate_cap)
@@ -710,10 +724,15 @@ class BackgroundModel:
         background.
     outside_gain : float
         Extra score of an observation outside the person when choosing the background mode.
+    memory : float
+        Frames over which a mode that is no longer observed fades (count and evidence decay
+        by ``exp(-1 / memory)`` per frame); 0 = never.
     """
 
     def __init__(self, width, height, sigma_min=3.0, shadow_min=1.0, n_modes=3,
-                 match_sigma=12.0, n_stable=40.0, n_outside=2.0, outside_gain=4.0):
+                 match_sigma=12.0, n_stable=40.0, n_outside=2.0, outside_gain=4.0,
+                 memory=0.0):
+        self.decay = math.exp(-1.0 / memory) if memory > 0 else 1.0
         self.shadow_min = float(shadow_min)
         self.width = int(width)
         self.height = int(height)
@@ -762,7 +781,7 @@ class BackgroundModel:
                        self.mean, self.var, np.float32(self.match_sigma ** 2),
                        np.float32(30.0), np.float32(self.sigma_min ** 2),
                        np.float32(self.n_stable), np.float32(self.n_outside),
-                       np.float32(self.outside_gain))
+                       np.float32(self.outside_gain), np.float32(self.decay))
 
     @property
     def any_known(self):
@@ -960,6 +979,7 @@ class Segmenter:
         p = self.params
         return BackgroundModel(*self.work_size, sigma_min=p.background_sigma_min,
                                shadow_min=p.shadow_min, match_sigma=p.match_sigma,
+                               memory=p.background_memory,
                                n_stable=p.stable_frames, n_outside=p.outside_frames)
 
     # -- background ------------------------------------------------------------------------
@@ -1182,6 +1202,10 @@ class Segmenter:
         else:
             phi_full = phi_out
         mask = np.where(phi_full > 0, np.uint8(255), np.uint8(0))
+        if faulted and p.empty_when_faulted:
+            # The image does not show the known scene (dark, torn, garbage): whatever the
+            # contour did there is the prior's shape, not evidence.  No silhouette.
+            mask[:] = 0
 
         inside = phi_out > 0
         area = np.count_nonzero(inside) / float(w * h)

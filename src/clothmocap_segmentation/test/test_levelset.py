@@ -174,6 +174,8 @@ def test_synthetic_walk_with_background_plate_and_a_black_frame():
         if i == 12:   # a faulted (black) frame must not corrupt the warm-start state
             seg.segment(np.zeros_like(frame))
             assert seg.last_faulted
+            # ... nor echo the shape prior back as if it were a silhouette.
+            assert not seg.segment(np.zeros_like(frame), priors[i]).any()
         ious.append(syn.iou(seg.segment(frame), masks[i]))
     assert min(ious) > 0.9 and np.mean(ious) > 0.94
 

@@ -32,10 +32,13 @@ class InFrameLoop:
     prior_lambda : float
         Shape prior weight of the refinement segmentations; the prior is then the model at the
         current estimate, so it can be trusted more than the prediction of the first round.
+    seg_params : clothmocap_segmentation.levelset.LevelSetParams or None
+        The other parameters of the refinement segmentations (None: the defaults).
     """
 
-    def __init__(self, tracker, rounds=2, prior_lambda=0.2):
+    def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None):
         self.tracker = tracker
+        self.seg_params = seg_params
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
         self.segmenters = {}
@@ -44,7 +47,8 @@ class InFrameLoop:
         seg = self.segmenters.get(cam.name)
         if seg is None:
             from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-            params = dataclasses.replace(LevelSetParams(), prior_lambda=self.prior_lambda)
+            params = dataclasses.replace(self.seg_params or LevelSetParams(),
+                                         prior_lambda=self.prior_lambda)
             seg = self.segmenters[cam.name] = Segmenter(cam.width, cam.height, params)
         return seg
 
