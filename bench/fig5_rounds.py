@@ -49,6 +49,11 @@ def _overrides(items):
     for item in items:
         name, _, text = item.partition('=')
         value = yaml.safe_load(text)
+        if isinstance(value, str):
+            try:
+                value = float(value)       # YAML 1.1 reads 2e-4 as a string
+            except ValueError:
+                pass
         out[name] = tuple(value) if isinstance(value, list) else value
     return out
 

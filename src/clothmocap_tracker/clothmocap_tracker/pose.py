@@ -294,6 +294,32 @@ def floor_terms(X, segment, M_root, theta, twists, center, floor_z=0.0, weight=1
     return H, g, k
 
 
+def upright_terms(M_root, weight):
+    """Return normal-equation terms of a soft prior keeping the root's z axis vertical.
+
+    The root's up axis ``u = R e_z`` moves with the rotational step ``omega`` (world frame) as
+    ``u + omega x u``; the residual ``e_z - u`` is weighted by ``weight``.
+
+    Parameters
+    ----------
+    M_root : (4, 4) float
+    weight : float
+        m^2/rad^2, like the joint priors of :class:`SolveParams`.
+
+    Returns
+    -------
+    H : (N_PARAMS, N_PARAMS) float64
+    g : (N_PARAMS,) float64
+    """
+    u = np.asarray(M_root, dtype=np.float64)[:3, 2]
+    J = -np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+    H = np.zeros((N_PARAMS, N_PARAMS))
+    g = np.zeros(N_PARAMS)
+    H[:3, :3] = weight * J.T @ J
+    g[:3] = weight * J.T @ (np.array([0.0, 0.0, 1.0]) - u)
+    return H, g
+
+
 def residual(X, n, m):
     """Return the point-line residuals ``r = X x n - m``, (k, 3); ``|r|`` is the distance."""
     return _cross(np.asarray(X, dtype=np.float64), n) - m

@@ -90,6 +90,11 @@ class TrackerParams:
         Among the recovery hypotheses, place the root afresh over the visual hull.
     floor_weight : float
         Weight of the floor constraint on foot points below z = 0, relative to one camera.
+    upright_weight : float
+        Weight of a soft prior keeping the pelvis upright (its z axis along the world's),
+        m^2/rad^2 like ``solve.prior_weight``.  Pelvis tilt shows only in the torso and the
+        waistband, which a garment or a background of the same colour can hide; without an
+        anchor the shape prior then confirms whatever tilt the last frame had.
     cloth_weight : float
         Weight of the correspondences on garment points relative to body points.
     cloth_sigma_px : float
@@ -145,6 +150,7 @@ class TrackerParams:
     lost_residual_px: float = 8.0
     recover_from_hull: bool = True
     floor_weight: float = 0.5
+    upright_weight: float = 0.0
     cloth_weight: float = 0.25
     cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 1e-3
@@ -356,6 +362,10 @@ class Tracker:
                                                 axes=(w_axes, q_axes))
                 H += Hf
                 g += gf
+            if p.upright_weight > 0:
+                Hu, gu = posemod.upright_terms(M, p.upright_weight)
+                H += Hu
+                g += gu
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
                                     self._with_neutral(solve or p.solve, th))
             M, th = posemod.apply_step(M, th, dx, c)

@@ -220,3 +220,23 @@ def test_tangent_rows_are_the_contour_components_of_the_jacobian():
     assert rows.shape == (2 * k, P.N_PARAMS)
     assert np.allclose(rows[:k], np.einsum('ki,kip->kp', np.cross(a, n), A), atol=1e-12)
     assert np.allclose(rows[k:], np.einsum('ki,kip->kp', a, A), atol=1e-12)
+
+
+def test_upright_prior_turns_a_tilted_root_back_and_leaves_heading_free():
+    # Tilted 0.2 rad about a horizontal axis after a heading of 1 rad: iterating the prior's
+    # step alone brings the root's z axis back to vertical and keeps the heading.
+    R0 = Rotation.from_rotvec([0.0, 0.0, 1.0]).as_matrix()
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec([0.2 * np.cos(0.4), 0.2 * np.sin(0.4), 0.0]).as_matrix() @ R0
+    M[:3, 3] = [0.5, -0.2, 0.9]
+    center = M[:3, 3].copy()
+    for _ in range(6):
+        H, g = P.upright_terms(M, 1e-3)
+        H[np.diag_indices(P.N_PARAMS)] += 1e-12
+        dx = np.linalg.lstsq(H, g, rcond=None)[0]
+        assert np.allclose(dx[3:], 0.0)
+        M, _ = P.apply_step(M, np.zeros(kin.N_JOINTS), dx, center)
+    assert np.allclose(M[:3, 2], [0.0, 0.0, 1.0], atol=1e-9)
+    heading = np.arctan2(M[1, 0], M[0, 0])
+    assert abs(heading - 1.0) < 0.05
+    assert np.allclose(M[:3, 3], center)
