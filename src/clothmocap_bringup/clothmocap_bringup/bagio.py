@@ -27,6 +27,8 @@ IMAGE_TYPE = 'sensor_msgs/msg/Image'
 CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 STATUS_TOPIC = '/tracking_status'
+#: The recorder echoes every status here once the bag holds it (``run`` paces lockstep on it).
+RECORDED_STATUS_TOPIC = '/recorder/tracking_status'
 
 _TYPESTORE = None
 

@@ -397,6 +397,9 @@ def add_arguments(p):
     p.add_argument('--clock-hz', type=float, default=40.0, help='/clock rate between messages')
     p.add_argument('--frame-timeout', type=float, default=10.0, metavar='S',
                    help="lockstep: wait at most S s for a frame's status (default 10)")
+    p.add_argument('--status-topic', default=bagio.STATUS_TOPIC, metavar='TOPIC',
+                   help='lockstep / realtime: the TrackingStatus topic that marks a frame done '
+                   '(default %(default)s)')
     p.add_argument('--retries', type=int, default=0, metavar='N',
                    help='lockstep: send a frame without status again up to N times, once '
                    'the graph is up again')
@@ -428,6 +431,7 @@ def run_player(args, ros_args=None):
                         loop=0 if args.loop else args.repeat, start_offset=args.start_offset,
                         clock=args.clock, clock_hz=args.clock_hz,
                         frame_timeout=args.frame_timeout, restamp=args.restamp,
+                        status_topic=args.status_topic,
                         retries=args.retries, events=events, stop=stop)
         player.settle = args.settle
         subs = parse_count_spec(args.wait_sub, '--wait-sub')

@@ -142,11 +142,13 @@ class ProcessGroup:
         self.children[name] = child
         return child
 
-    def restart(self, name):
-        """Restart an exited child; return it."""
+    def restart(self, name, argv=None):
+        """Restart an exited child (with ``argv`` instead of its last command line); return it."""
         child = self.children[name]
         child.finish()
         child.restarts += 1
+        if argv is not None:
+            child.argv = list(argv)
         child.start()
         return child
 

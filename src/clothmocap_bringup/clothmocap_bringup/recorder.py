@@ -11,7 +11,11 @@ Log times are the receive time (ROS time of the node), or with ``--header-stamps
 stamp of messages that have a header (so an output bag lines up with its input bag).
 
 With ``--events`` it writes JSON lines on stdout (``subscribed``, ``ready``, ``status``,
-``complete``, ``closed``) for the ``clothmocap run`` orchestrator.
+``complete``, ``closed``) for the ``clothmocap run`` orchestrator; with ``--pose-events`` also a
+``pose`` event for every ``/joint_states`` and ``/root_pose`` message written (the pose a
+restarted tracker resumes from); with ``--echo-status TOPIC`` every ``/tracking_status`` is
+published again on TOPIC once the bag holds it (written, or a duplicate of a stamp already
+written), so that a lockstep player paced by TOPIC counts only frames that are in the bag.
 """
 
 import argparse
@@ -24,6 +28,31 @@ from .rosutil import EventWriter, init_ros, message_class, subscription_qos
 
 #: Topics ``--all`` never records.
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
+
+#: Topics of ``--pose-events`` -> message type.
+POSE_TOPICS = {'/joint_states': 'sensor_msgs/msg/JointState',
+               '/root_pose': 'geometry_msgs/msg/PoseStamped'}
+
+
+def pose_event(topic, raw, msgtype):
+    """
+    Return the fields of a ``pose`` event for a raw pose message, or None if it is corrupt.
+
+    ``/joint_states``: ``{'topic', 'stamp', 'name': [str], 'position': [rad]}``;
+    ``/root_pose``: ``{'topic', 'stamp', 'pose': [x, y, z, qx, qy, qz, qw]}`` (m, world).
+    """
+    from rclpy.serialization import deserialize_message
+    try:
+        msg = deserialize_message(raw, message_class(msgtype))
+    except Exception:  # a corrupt message carries no pose
+        return None
+    stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    if msgtype.endswith('JointState'):
+        return {'topic': topic, 'stamp': stamp, 'name': list(msg.name),
+                'position': [float(v) for v in msg.position]}
+    p, q = msg.pose.position, msg.pose.orientation
+    return {'topic': topic, 'stamp': stamp,
+            'pose': [float(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)]}
 
 
 def parse_topic_specs(specs):
@@ -67,11 +96,16 @@ class Recorder:
         Emit a ``complete`` event when this many statuses have been written.
     status_topic : str
     events : EventWriter
+    pose_events : bool
+        Emit a ``pose`` event (:func:`pose_event`) for every pose message written.
+    echo_status : str or None
+        Publish every status message again on this topic once the bag holds it.
     """
 
     def __init__(self, node, out, topics, all_topics=False, storage='mcap',
                  header_stamps=False, depth=200, expected_frames=None,
-                 status_topic=bagio.STATUS_TOPIC, unique_stamps=False, events=None):
+                 status_topic=bagio.STATUS_TOPIC, unique_stamps=False, events=None,
+                 pose_events=False, echo_status=None):
         self.node = node
         self.wanted = dict(topics)
         self.all_topics = all_topics
@@ -82,6 +116,13 @@ class Recorder:
         self.expected_frames = expected_frames
         self.status_topic = status_topic
         self.events = events or EventWriter(None)
+        self.pose_events = pose_events
+        self.echo = None
+        if echo_status:
+            from clothmocap_msgs.msg import TrackingStatus
+            from .rosutil import publisher_qos
+            self.echo = node.create_publisher(TrackingStatus, echo_status,
+                                              publisher_qos(depth=100))
         self.log = node.get_logger()
         parent = os.path.dirname(os.path.abspath(out))
         os.makedirs(parent, exist_ok=True)
@@ -95,6 +136,7 @@ class Recorder:
     def _callback(self, topic):
         stamped = self.stamped[topic]
         is_status = topic == self.status_topic
+        pose_type = POSE_TOPICS.get(topic) if self.pose_events else None
 
         seen = set() if self.unique_stamps and stamped else None
 
@@ -104,6 +146,8 @@ class Recorder:
                 if stamp in seen:
                     self.duplicates += 1
                     self.log.warn(f'{topic}: second message for stamp {stamp} not recorded')
+                    if is_status and self.echo is not None:
+                        self.echo.publish(raw)      # the bag holds this stamp's status
                     return
                 seen.add(stamp)
             log_ns = bagio.header_stamp_ns(raw) if stamped else None
@@ -111,11 +155,17 @@ class Recorder:
                 log_ns = self.node.get_clock().now().nanoseconds
             self.writer.write(topic, log_ns, raw)
             self.last_message = time.monotonic()
+            if pose_type is not None:
+                event = pose_event(topic, raw, pose_type)
+                if event is not None:
+                    self.events('pose', **event)
             if is_status:
                 self.statuses += 1
                 self.events('status', n=self.statuses, stamp=bagio.header_stamp_ns(raw))
                 if self.expected_frames and self.statuses == self.expected_frames:
                     self.events('complete', n=self.statuses)
+                if self.echo is not None:
+                    self.echo.publish(raw)
         return on_message
 
     def discover(self):
@@ -222,6 +272,10 @@ def add_arguments(p):
                    help='report when N /tracking_status messages have been written')
     p.add_argument('--duration', type=float, metavar='S', help='stop after S seconds')
     p.add_argument('--events', action='store_true', help='JSON-line events on stdout')
+    p.add_argument('--echo-status', metavar='TOPIC',
+                   help='publish every /tracking_status again on TOPIC once the bag holds it')
+    p.add_argument('--pose-events', action='store_true',
+                   help='with --events: a pose event per /joint_states and /root_pose message')
     return p
 
 
@@ -244,7 +298,8 @@ def run_recorder(args, ros_args=None):
         rec = Recorder(node, args.out, topics, all_topics=args.all or not topics,
                        storage=args.storage, header_stamps=args.header_stamps,
                        depth=args.depth, expected_frames=args.expected_frames,
-                       unique_stamps=args.unique_stamps, events=events)
+                       unique_stamps=args.unique_stamps, events=events,
+                       pose_events=args.pose_events, echo_status=args.echo_status)
         if args.duration:
             import threading
             timer = threading.Timer(args.duration, stop.set)

@@ -9,9 +9,14 @@ Order of events:
 2. the graph, each part a process of its own in a fresh ROS domain: a segmentation node per
    camera (namespace ``/camK``), the tracker, the recorder (``<dir>/bag``, every output topic)
    and the player, which plays only the camera topics once every node is discovered;
-3. lockstep (default): the player sends frame k+1 when ``/tracking_status`` for frame k has
-   arrived (or after the frame timeout, reported); ``--realtime``: recorded rate with
+3. lockstep (default): the player sends frame k+1 when ``/tracking_status`` for frame k is in
+   the output bag (the recorder echoes it on ``/recorder/tracking_status``), or after the
+   frame timeout (reported): a status the tracker sent just before it crashed but that never
+   reached the recorder makes the frame go out again; ``--realtime``: recorded rate with
    ``/clock``, frames the graph could not keep up with are counted;
+   A crashed node is restarted (at most :data:`MAX_RESTARTS` times); a restarted tracker resumes
+   from the last pose the recorder wrote (its ``pose`` events), not from a standing start:
+   :func:`resume_parameters`;
 4. shutdown in order: player, recorder (drains and closes the bag), nodes; leftovers killed;
 5. the report (``<dir>/report``) and a summary on stdout.
 
@@ -125,16 +130,17 @@ def player_command(seq, cameras, realtime, frame_timeout, startup_timeout, repea
             '--topics', *topics, '--frame-timeout', str(frame_timeout),
             '--startup-timeout', str(startup_timeout)]
     argv += ['--realtime', '--clock'] if realtime else ['--lockstep', '--retries', '2']
+    argv += ['--status-topic', bagio.RECORDED_STATUS_TOPIC]
     if repeat > 1:
         argv += ['--repeat', str(int(repeat)), '--restamp']
     # The graph is up when the segmentation nodes take the images, the tracker and the
-    # recorder take the silhouettes, and the recorder takes every output.
+    # recorder take the silhouettes, the recorder takes every output and echoes the statuses.
     for cam in cameras:
         argv += ['--wait-sub', f'/{cam}/image_raw=1',
                  '--wait-pub', f'/{cam}/silhouette=1', '--wait-sub', f'/{cam}/silhouette=2']
     for topic in bagio.OUTPUT_TOPICS:
         argv += ['--wait-pub', f'{topic}=1', '--wait-sub', f'{topic}=1']
-    argv += ['--wait-sub', f'{bagio.STATUS_TOPIC}=2']
+    argv += ['--wait-pub', f'{bagio.RECORDED_STATUS_TOPIC}=1']
     return argv
 
 
@@ -143,7 +149,69 @@ def recorder_command(out_bag, cameras, expected_frames, python=None):
     py = python or sys.executable
     topics = [f'{t}:{ty}' for t, ty in bagio.output_topics(cameras).items()]
     return [py, '-m', 'clothmocap_bringup.recorder', out_bag, *topics, '--events',
-            '--header-stamps', '--unique-stamps', '--expected-frames', str(expected_frames)]
+            '--pose-events', '--echo-status', bagio.RECORDED_STATUS_TOPIC, '--header-stamps',
+            '--unique-stamps', '--expected-frames', str(expected_frames)]
+
+
+class LastPose:
+    """
+    The newest complete pose (joint states and root pose of one stamp) the recorder wrote.
+
+    Fed with the recorder's ``pose`` events (:func:`clothmocap_bringup.recorder.pose_event`)
+    and ``status`` events: a frame whose status is in the bag too is preferred (a frame whose
+    status was lost with a crashed tracker is played again and tracked from the one before).
+    """
+
+    def __init__(self, keep=8):
+        self.keep = keep
+        self.parts = {}          # stamp -> {'theta': (N_JOINTS,) list, 'pose': 7 floats}
+
+    def add(self, event):
+        """Take one ``pose`` event."""
+        from clothmocap_core.kinematics import JOINT_NAMES
+        import math
+        entry = self.parts.setdefault(int(event['stamp']), {})
+        if event.get('event') == 'status':
+            entry['done'] = True
+        elif 'position' in event:
+            by_name = dict(zip(event.get('name', ()), event['position']))
+            theta = [by_name.get(n) for n in JOINT_NAMES]
+            if all(v is not None and math.isfinite(v) for v in theta):
+                entry['theta'] = [float(v) for v in theta]
+        elif 'pose' in event:
+            pose = [float(v) for v in event['pose']]
+            if len(pose) == 7 and all(math.isfinite(v) for v in pose):
+                entry['pose'] = pose
+        for old in sorted(self.parts)[:-self.keep]:
+            del self.parts[old]
+
+    def newest(self):
+        """Return ``(stamp, root pose [x y z qx qy qz qw], theta)`` or None."""
+        complete = [t for t, e in self.parts.items() if 'theta' in e and 'pose' in e]
+        done = [t for t in complete if self.parts[t].get('done')]
+        if not complete:
+            return None
+        stamp = max(done or complete)
+        return stamp, self.parts[stamp]['pose'], self.parts[stamp]['theta']
+
+
+def resume_parameters(pose, theta, frame):
+    """
+    Return the ROS arguments that make a restarted tracker resume from a recorded pose.
+
+    Parameters
+    ----------
+    pose : sequence of 7 float
+        Root pose M_root: x y z (m, world) qx qy qz qw.
+    theta : sequence of float
+        Joint angles, rad, contract order (``clothmocap_core.kinematics.JOINT_NAMES``).
+    frame : int
+        Input frame index the pose was recorded at.
+    """
+    def floats(values):
+        return '[' + ','.join(repr(float(v)) for v in values) + ']'
+    return ['--ros-args', '-p', f'initial_root_pose:={floats(pose)}',
+            '-p', f'initial_joint_angles:={floats(theta)}', '-p', f'resume_frame:={int(frame)}']
 
 
 class Run:
@@ -243,6 +311,10 @@ class Run:
         seq = self.sequence
         cameras = seq.rig.names
         n_frames = seq.bag.n_frames * self.repeat
+        stamps = [int(t) for t in seq.bag.stamps]
+        shift = stamps[-1] - stamps[0] + seq.bag.frame_period_ns if stamps else 0
+        frame_index = {t + k * shift: k * len(stamps) + i for k in range(self.repeat)
+                       for i, t in enumerate(stamps)}
         domain = self.domain_id if self.domain_id is not None else free_domain_id()
         # The UDP-only profile with LOCALHOST discovery lost best-effort images on this
         # machine (see tests/test_graph_multihost.py); with it, discover on the subnet.
@@ -277,7 +349,7 @@ class Run:
             group.start('player', player_command(
                 self.seq, cameras, self.realtime, self.frame_timeout, self.startup_timeout,
                 self.repeat), events=True)
-            status = self._supervise(group, nodes, progress, t_start)
+            status = self._supervise(group, nodes, progress, t_start, frame_index)
         finally:
             progress.close()
             t_stop = time.monotonic()
@@ -286,18 +358,37 @@ class Run:
             s['wall_s'] = time.monotonic() - t_start
         return status
 
-    def _supervise(self, group, nodes, progress, t_start):
+    def _restart_argv(self, node, argv, last_pose, frame_index):
+        """Return the argv a crashed ``node`` is restarted with, and a note for the log."""
+        if node != 'tracker':
+            return argv, ''
+        newest = last_pose.newest()
+        if newest is None:
+            return argv, ' (no pose recorded yet: it starts afresh)'
+        stamp, pose, theta = newest
+        frame = frame_index.get(stamp, self.summary.get('frames_done', 1) - 1)
+        self.summary.setdefault('resumed_from', []).append({'frame': frame, 'stamp': stamp})
+        return (list(argv) + resume_parameters(pose, theta, frame),
+                f' from the last recorded pose (frame {frame})')
+
+    def _supervise(self, group, nodes, progress, t_start, frame_index=None):
+        import collections
         import queue
         s = self.summary
+        frame_index = frame_index or {}
+        last_pose = LastPose()
+        defects_before = 0       # tracker defects counted by earlier tracker processes
+        last_defects = 0
         done_stamps = set()
         sent, latency = {}, []
         recorder_statuses = 0
         player_done = None
         interrupted_at = None
         stopping_player = False
+        deferred = collections.deque()   # events taken out of order (see the restarts)
         while True:
             try:
-                name, ev = group.events.get(timeout=0.2)
+                name, ev = deferred.popleft() if deferred else group.events.get(timeout=0.2)
             except queue.Empty:
                 name, ev = None, None
             if ev is not None:
@@ -319,7 +410,8 @@ class Run:
                                 else str(outcome)
                             s['outcomes'][key] = s['outcomes'].get(key, 0) + 1
                             s['frames_done'] = len(done_stamps)
-                            s['tracker_defects'] = ev.get('defects', 0)
+                            last_defects = ev.get('defects', 0)
+                            s['tracker_defects'] = defects_before + last_defects
                             progress.update(len(done_stamps) + s['timeouts'])
                     elif kind == 'timeout':
                         s['timeouts'] += 1
@@ -337,8 +429,11 @@ class Run:
                         raise RunError(f'the player exited with status {rc} (see '
                                        f'{group.children["player"].log_path})')
                 elif name == 'recorder':
-                    if kind == 'status':
+                    if kind == 'pose':
+                        last_pose.add(ev)
+                    elif kind == 'status':
                         recorder_statuses = ev['n']
+                        last_pose.add(ev)
                     elif kind == 'closed':
                         s['recorded'] = ev.get('counts', {})
                     elif kind == 'eof' and player_done is None:
@@ -357,9 +452,23 @@ class Run:
                 if child.restarts >= MAX_RESTARTS:
                     raise RunError(f'{node} exited with status {rc} {child.restarts + 1} '
                                    f'times (see {child.log_path})')
-                print(f'clothmocap run: {node} exited with status {rc}; restarting it',
+                # Poses the recorder wrote before the crash are still in the event queue.
+                while True:
+                    try:
+                        pname, pev = group.events.get_nowait()
+                    except queue.Empty:
+                        break
+                    if pname == 'recorder' and pev.get('event') in ('pose', 'status'):
+                        last_pose.add(pev)
+                    if not (pname == 'recorder' and pev.get('event') == 'pose'):
+                        deferred.append((pname, pev))
+                argv, note = self._restart_argv(node, nodes[node], last_pose, frame_index)
+                print(f'clothmocap run: {node} exited with status {rc}; restarting it{note}',
                       file=sys.stdout, flush=True)
-                group.restart(node)
+                if node == 'tracker':
+                    defects_before += last_defects
+                    last_defects = 0
+                group.restart(node, argv)
                 s['restarts'][node] = child.restarts
             if self.stop_signal and not stopping_player:
                 stopping_player = True

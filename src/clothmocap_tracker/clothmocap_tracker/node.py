@@ -16,6 +16,11 @@ With ``refine_rounds`` > 0 (default 2) it keeps listening: each frame is refined
 Fig. 5 loop (:mod:`.inframe`): the images are segmented again with the model at the current
 estimate as shape prior and registered again.  The recorded ``camK/silhouette`` stays the
 segmentation nodes' first-round output.
+
+A tracker restarted mid-sequence (``clothmocap run`` restarts a crashed one) gets the last
+recorded pose as ``initial_root_pose`` / ``initial_joint_angles`` and its frame as
+``resume_frame``: it continues from that pose, not from a standing start, and its first status
+says so (outcome REINITIALIZED).
 """
 
 import time
@@ -174,6 +179,11 @@ class TrackerNode(Node):
         self.declare_parameter('initial_joint_angles', [0.0], d(
             description='With initial_root_pose: the 10 joint angles, rad (a single value: '
             'zeros)'))
+        self.declare_parameter('resume_frame', -1, d(
+            description='With initial_root_pose: the input frame index that pose was recorded '
+            'at (a restart mid-sequence); the first frame tracked from it is reported '
+            'REINITIALIZED from the last recorded pose (-1: a fresh start)',
+            integer_range=[IntegerRange(from_value=-1, to_value=2**31 - 1, step=1)]))
         self.declare_parameter('refine_rounds', 2, d(
             description='Fig. 5 rounds per frame: re-segment camK/image_raw with the model at the '
             'current estimate and register again (0: one pass on the received silhouettes)',
@@ -209,8 +219,14 @@ class TrackerNode(Node):
         self.loop = InFrameLoop(self.tracker, self.get_parameter('refine_rounds').value,
                                 self.get_parameter('refine_prior_lambda').value)
         initial = self._initial_pose()
+        #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
+        self.resume_frame = None
         if initial is not None:
             self.tracker.reset(initial)
+            resume = int(self.get_parameter('resume_frame').value)
+            if resume >= 0:
+                self.resume_frame = resume
+                self.tracker.frame_index = resume + 1    # frame indices continue
         self.timeout = float(self.get_parameter('camera_timeout').value)
         self.publish_priors = bool(self.get_parameter('publish_priors').value)
 
@@ -370,7 +386,15 @@ class TrackerNode(Node):
         entry = self.pending.pop(stamp)
         t0 = time.perf_counter()
         masks = {c.name: entry['masks'].get(c.name) for c in self.rig.cameras}
+        was_tracking = self.tracker.initialized
         result = self.loop.track(masks, stamp, images=self._frame_images(stamp))
+        if self.resume_frame is not None and not was_tracking and self.tracker.initialized:
+            result.outcome = TrackingStatus.OUTCOME_REINITIALIZED
+            result.reason = '; '.join(
+                [f're-initialized from the last recorded pose (frame {self.resume_frame})']
+                + [r for r in result.reason.split('; ')
+                   if r and r != 'initialized from the given pose'])
+            self.resume_frame = None
         header = entry['header']
         header.frame_id = self.rig.frame_id
         self.pub_joints.publish(joint_state_msg(result.theta, header))
