@@ -962,6 +962,7 @@ class Segmenter:
         self.last_timing = {}
         #: True if the last frame was judged faulted (state not updated from it).
         self.last_faulted = False
+        self._faulted_run = 0
         self.reset()
 
     def reset(self):
@@ -1231,6 +1232,11 @@ class Segmenter:
                         and (self.frames % every == 0 or not bg.any_known)):
                     bg.update(work_f, outside, min(1.0, p.background_rate * every), gain)
         self.last_faulted = faulted
+        self._faulted_run = self._faulted_run + 1 if faulted else 0
+        if self._faulted_run > 2:
+            # The person has moved on since the last good frame: start the next one afresh
+            # (from the prior if there is one) instead of from a stale contour.
+            self.phi = None
         self.frames += 1
         t_end = time.perf_counter()
         self.last_timing = {'prepare': 1e3 * (t_prep - t_start),

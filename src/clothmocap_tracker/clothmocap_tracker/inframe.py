@@ -88,8 +88,8 @@ class InFrameLoop:
                 setattr(tr, a, v)
             for cam in tr.rig.cameras:
                 img = images.get(cam.name)
-                if img is None or masks.get(cam.name) is None:
-                    continue          # a camera missing or rejected in the first round
+                if img is None or masks.get(cam.name) is None or not masks[cam.name].any():
+                    continue          # a camera missing, rejected or faulted (empty mask)
                 try:
                     masks[cam.name] = self._segmenter(cam).segment(img, priors[cam.name])
                 except ValueError:

@@ -1,0 +1,251 @@
+"""
+The node graph's cores in one process, and how a track copes with faulted images.
+
+:func:`track_sequence` runs what ``clothmocap run`` runs, without DDS: one level-set
+:class:`~clothmocap_segmentation.levelset.Segmenter` per camera (the segmentation node's
+defaults) fed with the tracker's predicted shape prior, and the tracker with the Fig. 5 rounds
+of the tracker node (:class:`~clothmocap_tracker.inframe.InFrameLoop`, ``refine_rounds`` 2,
+``refine_prior_lambda`` 0.2), starting from the camera images.  :func:`frame_errors` compares
+the track with the studio's ground truth; :func:`fault_figures` measures the issue's fault
+criteria against the studio's ``faults.yaml``:
+
+* corrupted frames: within ``window`` frames after each fault (a run of consecutive faulted
+  frames of a camera counts as one, ending at its last frame) the per-frame knee and hip errors
+  are back below the 95th percentile of the sequence's fault-free frames;
+* a dark camera: knee, hip and root RMS over the dark frames.
+
+No rclpy import (benchmarks and tests call it).
+"""
+
+import os
+import time
+
+import numpy as np
+import yaml
+
+#: The tracker issue's accuracy targets (knee / hip RMS, degrees; root RMS, mm).
+TARGETS = {'knee': 3.0, 'hip': 4.0, 'root_mm': 20.0}
+
+
+def _joint_groups():
+    from clothmocap_core import kinematics as kin
+    knees = [kin.JOINT_NAMES.index(n) for n in ('left_knee_flexion', 'right_knee_flexion')]
+    hips = [i for i, n in enumerate(kin.JOINT_NAMES) if '_hip_' in n]
+    return knees, hips
+
+
+def read_faults(seq_dir):
+    """
+    Return the faulted images of a studio sequence, ``[{camera, frame, stamp, kind}]``.
+
+    An empty list if the sequence has no ``faults.yaml``.
+    """
+    path = os.path.join(seq_dir, 'faults.yaml')
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        doc = yaml.safe_load(f) or {}
+    return list(doc.get('faults') or [])
+
+
+def track_sequence(seq_dir, frames=None, refine_rounds=2, refine_prior_lambda=0.2,
+                   progress=None):
+    """
+    Segment and track a sequence in one process, as the node graph does.
+
+    Parameters
+    ----------
+    seq_dir : str
+        Sequence directory (bag/, rig.yaml, subject.yaml).
+    frames : int, optional
+        Track only the first ``frames`` frames.
+    refine_rounds, refine_prior_lambda
+        The tracker node's parameters of the same names.
+    progress : callable, optional
+        ``progress(k, result, seconds)`` after every frame.
+
+    Returns
+    -------
+    dict
+        ``stamps`` (F,) int64; ``theta`` (F, N_JOINTS) float64 rad; ``M_root`` (F, 4, 4)
+        float64; ``outcome`` (F,) int; ``reason`` list of str; ``dropped`` list of list of
+        camera names (silhouette outliers the tracker dropped); ``seg_faulted`` (F, C) bool
+        (the segmenter flagged the image as faulted); ``cameras`` list of str; ``seconds``
+        float.
+    """
+    from clothmocap_core.sequence import iter_frames, load_sequence
+    from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
+    from clothmocap_tracker.inframe import InFrameLoop
+    from clothmocap_tracker.tracker import Tracker, TrackerParams
+
+    seq = load_sequence(seq_dir, check_images=False)
+    rig = seq.rig
+    segmenters = {c.name: Segmenter(c.width, c.height, LevelSetParams())
+                  for c in rig.cameras}
+    tracker = Tracker(rig, seq.subject, TrackerParams())
+    loop = InFrameLoop(tracker, refine_rounds, refine_prior_lambda)
+    out = {'stamps': [], 'theta': [], 'M_root': [], 'outcome': [], 'reason': [], 'dropped': [],
+           'seg_faulted': [], 'cameras': list(rig.names)}
+    priors = {}
+    t0 = time.perf_counter()
+    for k, (stamp, frame) in enumerate(iter_frames(seq.bag_dir, rig)):
+        if frames is not None and k >= frames:
+            break
+        t1 = time.perf_counter()
+        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+        masks, faulted = {}, []
+        for cam in rig.cameras:
+            img = images[cam.name]
+            try:
+                masks[cam.name] = (None if img is None else
+                                   segmenters[cam.name].segment(img, priors.get(cam.name)))
+            except ValueError:
+                masks[cam.name] = None
+            faulted.append(bool(segmenters[cam.name].last_faulted))
+        res = loop.track(masks, stamp, images=images)
+        priors = tracker.predict_priors()
+        out['stamps'].append(int(stamp))
+        out['theta'].append(np.asarray(res.theta, dtype=np.float64))
+        out['M_root'].append(np.asarray(res.M_root, dtype=np.float64))
+        out['outcome'].append(int(res.outcome))
+        out['reason'].append(res.reason)
+        out['dropped'].append(list(res.dropped))
+        out['seg_faulted'].append(faulted)
+        if progress is not None:
+            progress(k, res, time.perf_counter() - t1)
+    out['seconds'] = time.perf_counter() - t0
+    for key, dtype in (('stamps', np.int64), ('theta', np.float64), ('M_root', np.float64),
+                       ('outcome', np.int64), ('seg_faulted', bool)):
+        out[key] = np.array(out[key], dtype=dtype)
+    return out
+
+
+def frame_errors(track, gt, pelvis):
+    """
+    Return the per-frame errors of a track against ground truth.
+
+    Parameters
+    ----------
+    track : dict
+        From :func:`track_sequence`.
+    gt : dict
+        From :func:`clothmocap_core.sequence.read_ground_truth`.
+    pelvis : (3,) float64
+        The subject's pelvis joint (model frame): the root position is compared there.
+
+    Returns
+    -------
+    dict
+        ``knee`` (F,) RMS over both knee flexions, deg; ``hip`` (F,) RMS over the six hip
+        angles, deg; ``root_mm`` (F,) pelvis position error, mm; ``joint_deg`` (F, N_JOINTS).
+    """
+    knees, hips = _joint_groups()
+    index = {int(t): i for i, t in enumerate(gt['stamps'])}
+    rows = [index[int(t)] for t in track['stamps']]
+    d = np.degrees(track['theta'] - gt['theta'][rows])
+    p = np.append(np.asarray(pelvis, dtype=np.float64), 1.0)
+    root = 1000.0 * np.linalg.norm((track['M_root'] @ p)[:, :3] - (gt['M_root'][rows] @ p)[:, :3],
+                                   axis=1)
+    return {'knee': np.sqrt(np.mean(d[:, knees] ** 2, axis=1)),
+            'hip': np.sqrt(np.mean(d[:, hips] ** 2, axis=1)),
+            'root_mm': root, 'joint_deg': d}
+
+
+def fault_events(faults, kinds=('corrupt',)):
+    """
+    Return the faults of ``kinds`` as runs ``[(camera, kind, first_frame, last_frame)]``.
+
+    Consecutive faulted frames of one camera and kind form one run.
+    """
+    frames = {}
+    for f in faults:
+        if f['kind'] in kinds:
+            frames.setdefault((f['camera'], f['kind']), set()).add(int(f['frame']))
+    runs = []
+    for (cam, kind), fs in frames.items():
+        fs = sorted(fs)
+        start = prev = fs[0]
+        for fr in fs[1:] + [None]:
+            if fr is not None and fr == prev + 1:
+                prev = fr
+                continue
+            runs.append((cam, kind, start, prev))
+            if fr is not None:
+                start = prev = fr
+    return sorted(runs, key=lambda r: (r[2], r[0]))
+
+
+def fault_figures(track, err, faults, window=5, percentile=95.0):
+    """
+    Measure the fault criteria (see the module docstring).
+
+    Parameters
+    ----------
+    track : dict
+        From :func:`track_sequence`.
+    err : dict
+        From :func:`frame_errors`.
+    faults : list of dict
+        From :func:`read_faults`.
+    window : int
+        Frames after a fault within which the errors must be back below the percentile.
+    percentile : float
+
+    Returns
+    -------
+    dict
+        ``fault_free`` (n frames), ``p95`` {'knee', 'hip'} deg over the fault-free frames
+        (every frame neither faulted nor within ``window`` frames after a fault) and their
+        ``fault_free_rms`` {'knee', 'hip', 'root_mm'};
+        ``corrupt``: per run {camera, first, last, recovered_after (frames after the run's
+        last frame until knee and hip are both back below ``p95``, None if not within
+        ``window``), knee / hip (per frame from ``first`` to ``last + window``), detected
+        (the segmenter flagged the images), dropped (the tracker dropped the camera),
+        outcomes}; ``dark``: per run {camera, first, last, knee, hip, root_mm (RMS over the
+        dark frames), dropped (frames where the tracker dropped the camera), pass}.
+    """
+    F = len(track['stamps'])
+    cams = track['cameras']
+    near = np.zeros(F, dtype=bool)
+    for f in faults:
+        fr = int(f['frame'])
+        near[fr:min(fr + window + 1, F)] = True
+    free = ~near
+    p95 = {k: float(np.percentile(err[k][free], percentile)) if free.any() else float('nan')
+           for k in ('knee', 'hip')}
+    out = {'fault_free': int(free.sum()), 'p95': p95, 'corrupt': [], 'dark': [],
+           'fault_free_rms': {k: float(np.sqrt(np.mean(err[k][free] ** 2)))
+                              if free.any() else float('nan') for k in TARGETS}}
+    for cam, kind, first, last in fault_events(faults, ('corrupt',)):
+        if first >= F:
+            continue
+        ci = cams.index(cam)
+        span = range(first, min(last + window + 1, F))
+        recovered = None
+        for d in range(1, window + 1):
+            k = last + d
+            if k < F and err['knee'][k] <= p95['knee'] and err['hip'][k] <= p95['hip']:
+                recovered = d
+                break
+        out['corrupt'].append({
+            'camera': cam, 'first': first, 'last': last, 'recovered_after': recovered,
+            'knee': [float(err['knee'][k]) for k in span],
+            'hip': [float(err['hip'][k]) for k in span],
+            'detected': [bool(track['seg_faulted'][k, ci]) for k in range(first, last + 1)
+                         if k < F],
+            'dropped': [cam in track['dropped'][k] for k in range(first, last + 1) if k < F],
+            'outcomes': [int(track['outcome'][k]) for k in span]})
+    for cam, kind, first, last in fault_events(faults, ('dark',)):
+        if first >= F:
+            continue
+        ks = np.arange(first, min(last + 1, F))
+        ci = cams.index(cam)
+        fig = {'camera': cam, 'first': first, 'last': int(ks[-1]),
+               'knee': float(np.sqrt(np.mean(err['knee'][ks] ** 2))),
+               'hip': float(np.sqrt(np.mean(err['hip'][ks] ** 2))),
+               'root_mm': float(np.sqrt(np.mean(err['root_mm'][ks] ** 2))),
+               'detected': int(track['seg_faulted'][ks, ci].sum()),
+               'dropped': int(sum(cam in track['dropped'][k] for k in ks))}
+        fig['pass'] = all(fig[k] <= TARGETS[k] for k in TARGETS)
+        out['dark'].append(fig)
+    return out
