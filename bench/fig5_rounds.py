@@ -26,36 +26,15 @@ import time
 
 import numpy as np
 
-from clothmocap_core.sequence import iter_frames, load_sequence, read_ground_truth
-from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-from clothmocap_tracker.inframe import InFrameLoop
-from clothmocap_tracker.tracker import Tracker, TrackerParams
+from clothmocap_bringup.inprocess import Pipeline, parse_overrides
+from clothmocap_core.sequence import load_sequence, read_ground_truth
+from clothmocap_segmentation.levelset import LevelSetParams
+from clothmocap_tracker.tracker import TrackerParams
 
 
-def _segment_all(rig, segmenters, frame, priors, gt_masks):
-    masks, ious = {}, []
-    for cam in rig.cameras:
-        masks[cam.name] = segmenters[cam.name].segment(frame.get((cam.name, 'image_raw')),
-                                                       priors.get(cam.name))
-        g, a = gt_masks[cam.name], masks[cam.name] > 0
-        ious.append((a & g).sum() / max((a | g).sum(), 1))
-    return masks, float(np.mean(ious))
-
-
-def _overrides(items):
-    """Return {name: value} from NAME=VALUE strings (values parsed as YAML)."""
-    import yaml
-    out = {}
-    for item in items:
-        name, _, text = item.partition('=')
-        value = yaml.safe_load(text)
-        if isinstance(value, str):
-            try:
-                value = float(value)       # YAML 1.1 reads 2e-4 as a string
-            except ValueError:
-                pass
-        out[name] = tuple(value) if isinstance(value, list) else value
-    return out
+def _iou(mask, truth):
+    a = mask > 0
+    return (a & truth).sum() / max((a | truth).sum(), 1)
 
 
 def main():
@@ -74,35 +53,30 @@ def main():
     ap.add_argument('--tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields')
     args = ap.parse_args()
-    seg_set = _overrides(args.seg_set)
-    tracker_set = _overrides(args.tracker_set)
+    try:
+        seg_set = parse_overrides(args.seg_set)
+        tracker_set = parse_overrides(args.tracker_set)
+    except ValueError as err:
+        ap.error(str(err))
 
     seq = load_sequence(args.seq, check_images=False)
     rig = seq.rig
     gt = read_ground_truth(seq.bag_dir)
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
-    p1 = dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1)
-    segmenters = {c.name: Segmenter(c.width, c.height, p1) for c in rig.cameras}
-    tracker = Tracker(rig, seq.subject, TrackerParams(**tracker_set))
-    loop = InFrameLoop(tracker, rounds=args.rounds - 1, prior_lambda=args.lambda2,
-                       seg_params=LevelSetParams(**seg_set))
+    pipeline = Pipeline(
+        seq, seg_params=dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1),
+        tracker_params=TrackerParams(**tracker_set), refine_rounds=args.rounds - 1,
+        refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**seg_set))
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
-    priors, errors, ious = {}, [], []
+    errors, ious = [], []
     t0 = time.perf_counter()
-    frames = iter_frames(seq.bag_dir, rig, topics=('image_raw', 'ground_truth/mask'))
-    for k, (stamp, frame) in enumerate(frames):
-        if k >= args.frames:
-            break
-        gt_masks = {c.name: frame[(c.name, 'ground_truth/mask')] > 0 for c in rig.cameras}
-        masks, iou = _segment_all(rig, segmenters, frame, priors, gt_masks)
-        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        res = loop.track(masks, stamp, images=images)
-        refined = getattr(res, 'refined', None)
-        if refined:
-            iou = float(np.mean([((refined[n] > 0) & g).sum() / max(((refined[n] > 0) | g).sum(),
-                                                                    1)
-                                 for n, g in gt_masks.items() if refined.get(n) is not None]))
-        priors = tracker.predict_priors()
+    for f in pipeline.frames(args.frames, topics=('image_raw', 'ground_truth/mask')):
+        k, stamp, res = f.index, f.stamp, f.result
+        gt_masks = {c.name: f.frame[(c.name, 'ground_truth/mask')] > 0 for c in rig.cameras}
+        # IoU of the last round's silhouettes (the first round's without refinement).
+        masks = getattr(res, 'refined', None) or f.masks
+        iou = float(np.mean([_iou(masks[n], g) for n, g in gt_masks.items()
+                             if masks.get(n) is not None]))
         k_gt = gi[int(stamp)]
         G, th = gt['M_root'][k_gt], gt['theta'][k_gt]
         dp = np.linalg.norm((res.M_root @ pelvis - G @ pelvis)[:3]) * 1000.0

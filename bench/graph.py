@@ -74,38 +74,20 @@ def run_graph(seq, out):
 def run_inprocess(seq_dir, max_frames=None):
     """Segment and track every frame in this process; return (wall s, estimates dict)."""
     t0 = time.perf_counter()
+    from clothmocap_bringup.inprocess import Pipeline
     from clothmocap_core.kinematics import JOINT_NAMES
-    from clothmocap_core.sequence import iter_frames, load_sequence
-    from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-    from clothmocap_tracker.tracker import Tracker, TrackerParams
-    seq = load_sequence(seq_dir)
-    rig = seq.rig
-    segmenters = {c.name: Segmenter(c.width, c.height, LevelSetParams()) for c in rig.cameras}
-    tracker = Tracker(rig, seq.subject, TrackerParams())
-    from clothmocap_tracker.inframe import InFrameLoop
-    loop = InFrameLoop(tracker)          # the tracker node's defaults (refine_rounds 2)
+    from clothmocap_core.sequence import load_sequence
+    # The nodes' defaults: the segmentation nodes', the tracker node's refine_rounds 2.
+    pipeline = Pipeline(load_sequence(seq_dir))
     stamps, theta, roots = [], [], {}
-    priors = {}
     t_seg, t_track = [], []
     t_setup = time.perf_counter() - t0
-    for k, (stamp, frame) in enumerate(iter_frames(os.path.join(seq_dir, 'bag'), rig)):
-        if max_frames and k >= max_frames:
-            break
-        masks = {}
-        t1 = time.perf_counter()
-        for cam in rig.cameras:
-            img = frame.get((cam.name, 'image_raw'))
-            masks[cam.name] = None if img is None else segmenters[cam.name].segment(
-                img, priors.get(cam.name))
-        t2 = time.perf_counter()
-        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        result = loop.track(masks, stamp, images=images)   # as the node: start, then refine
-        priors = tracker.predict_priors()
-        t_seg.append(t2 - t1)
-        t_track.append(time.perf_counter() - t2)
-        stamps.append(int(stamp))
-        theta.append(np.asarray(result.theta, dtype=np.float64))
-        roots[int(stamp)] = np.asarray(result.M_root, dtype=np.float64)
+    for f in pipeline.frames(max_frames or None):
+        t_seg.append(f.seg_seconds)
+        t_track.append(f.track_seconds)
+        stamps.append(f.stamp)
+        theta.append(np.asarray(f.result.theta, dtype=np.float64))
+        roots[f.stamp] = np.asarray(f.result.M_root, dtype=np.float64)
     wall = time.perf_counter() - t0
     est = {'stamps': np.array(stamps, dtype=np.int64),
            'theta': np.array(theta).reshape(-1, len(JOINT_NAMES)), 'M_root': roots,

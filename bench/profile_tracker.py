@@ -30,10 +30,10 @@ import time
 
 import numpy as np
 
-from clothmocap_core import raster
-from clothmocap_core.sequence import iter_frames, load_sequence, read_ground_truth
+from clothmocap_bringup.inprocess import Pipeline
+from clothmocap_core.sequence import load_sequence, read_ground_truth
 from clothmocap_segmentation import levelset
-from clothmocap_tracker import correspondences, draping, inframe, pose, projection, tracker
+from clothmocap_tracker import draping, inframe, pose, projection, tracker
 from clothmocap_tracker import wind as windmod
 
 # (label, owner, attribute): the timed stages.  Functions are replaced in the namespace they
@@ -123,32 +123,24 @@ def install(timer):
 
 def run(args, timer=None):
     seq = load_sequence(args.seq, check_images=False)
-    rig = seq.rig
     gt = read_ground_truth(seq.bag_dir)
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
-    p1 = dataclasses.replace(levelset.LevelSetParams(), prior_lambda=args.lambda1)
-    segmenters = {c.name: levelset.Segmenter(c.width, c.height, p1) for c in rig.cameras}
-    tr = tracker.Tracker(rig, seq.subject, tracker.TrackerParams())
-    loop = inframe.InFrameLoop(tr, rounds=args.rounds - 1, prior_lambda=args.lambda2)
+    pipeline = Pipeline(
+        seq, seg_params=dataclasses.replace(levelset.LevelSetParams(), prior_lambda=args.lambda1),
+        refine_rounds=args.rounds - 1, refine_prior_lambda=args.lambda2)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
-    priors, Ms, ths, errs, walls, cpus = {}, [], [], [], [], []
-    frames = iter_frames(seq.bag_dir, rig, topics=('image_raw',))
-    for k, (stamp, frame) in enumerate(frames):
-        if k >= args.frames + args.warmup:
-            break
-        if timer is not None and k == args.warmup:
-            timer.reset()
-        t0, c0 = time.perf_counter(), time.thread_time()
-        masks = {c.name: segmenters[c.name].segment(frame.get((c.name, 'image_raw')),
-                                                    priors.get(c.name)) for c in rig.cameras}
-        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        res = loop.track(masks, stamp, images=images)
-        priors = tr.predict_priors()
-        walls.append(time.perf_counter() - t0)
-        cpus.append(time.thread_time() - c0)
+    Ms, ths, errs, walls, cpus = [], [], [], [], []
+    if timer is not None and args.warmup == 0:
+        timer.reset()
+    for f in pipeline.frames(args.frames + args.warmup, topics=('image_raw',)):
+        if timer is not None and f.index + 1 == args.warmup:
+            timer.reset()              # before the first counted frame is computed
+        res = f.result
+        walls.append(f.seg_seconds + f.track_seconds)
+        cpus.append(f.cpu_seconds)
         Ms.append(res.M_root.copy())
         ths.append(res.theta.copy())
-        G, th = gt['M_root'][gi[int(stamp)]], gt['theta'][gi[int(stamp)]]
+        G, th = gt['M_root'][gi[f.stamp]], gt['theta'][gi[f.stamp]]
         dp = np.linalg.norm((res.M_root @ pelvis - G @ pelvis)[:3]) * 1000.0
         errs.append([dp, *np.degrees(res.theta - th)[[3, 8, 0, 5]]])
     n = len(walls) - args.warmup

@@ -45,6 +45,7 @@ for pkg in ('clothmocap_core', 'clothmocap_segmentation', 'clothmocap_tracker'):
     if os.path.isdir(path) and path not in sys.path:
         sys.path.append(path)
 
+from clothmocap_bringup.inprocess import parse_overrides  # noqa: E402
 from clothmocap_core import sequence as seqio  # noqa: E402
 from clothmocap_segmentation.levelset import LevelSetParams, Segmenter  # noqa: E402
 from clothmocap_segmentation.synthetic import iou  # noqa: E402
@@ -192,16 +193,6 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
     return res
 
 
-def yaml_value(text):
-    """Return a command-line value parsed as YAML (numbers, bools, lists), else the text."""
-    import yaml
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-    return tuple(value) if isinstance(value, list) else value
-
-
 def main(argv=None):
     """Run the benchmark and print one line per sequence, condition and camera."""
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -231,13 +222,8 @@ def main(argv=None):
         print(f'segmentation bench: no sequence under {args.bags}/ (run `make bags`)')
         return 2
     prior_name, prior_fn = prior_function()
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition('=')
-        if not sep:
-            ap.error(f'--set {item!r}: need NAME=VALUE')
-        overrides[key] = yaml_value(value)
     try:
+        overrides = parse_overrides(args.set)
         params = LevelSetParams(**overrides)
     except (TypeError, ValueError) as err:
         ap.error(f'--set: {err}')

@@ -86,3 +86,12 @@ def test_dark_camera_does_not_derail_the_track(figures):
     assert dark['knee'] <= max(3.0, 1.25 * ref['knee']), (dark, ref)
     assert dark['hip'] <= max(4.0, 1.25 * ref['hip']), (dark, ref)
     assert dark['root_mm'] <= max(20.0, 1.25 * ref['root_mm']), (dark, ref)
+
+
+def test_benchmark_overrides_parse_numbers_lists_and_reject_a_missing_value():
+    from clothmocap_bringup.inprocess import parse_overrides
+    assert parse_overrides(['upright_weight=2e-4', 'wind_forces=[0.1, 0.2]', 'warm_drape=true',
+                            'name=cam0']) == {'upright_weight': 2e-4, 'wind_forces': (0.1, 0.2),
+                                              'warm_drape': True, 'name': 'cam0'}
+    with pytest.raises(ValueError, match='NAME=VALUE'):
+        parse_overrides(['nu'])

@@ -1,10 +1,11 @@
 """
 The node graph's cores in one process, and how a track copes with faulted images.
 
-:func:`track_sequence` runs what ``clothmocap run`` runs, without DDS: one level-set
-:class:`~clothmocap_segmentation.levelset.Segmenter` per camera (the segmentation node's
-defaults) fed with the tracker's predicted shape prior, and the tracker with the Fig. 5 rounds
-of the tracker node (:class:`~clothmocap_tracker.inframe.InFrameLoop`, ``refine_rounds`` 2,
+:class:`Pipeline` (and :func:`track_sequence` over it) runs what ``clothmocap run`` runs,
+without DDS: one level-set :class:`~clothmocap_segmentation.levelset.Segmenter` per camera
+(the segmentation node's defaults) fed with the tracker's predicted shape prior, and the
+tracker with the Fig. 5 rounds of the tracker node
+(:class:`~clothmocap_tracker.inframe.InFrameLoop`, ``refine_rounds`` 2,
 ``refine_prior_lambda`` 0.2), starting from the camera images.  :func:`frame_errors` compares
 the track with the studio's ground truth; :func:`fault_figures` measures the issue's fault
 criteria against the studio's ``faults.yaml``:
@@ -17,6 +18,7 @@ criteria against the studio's ``faults.yaml``:
 No rclpy import (benchmarks and tests call it).
 """
 
+from dataclasses import dataclass
 import os
 import time
 
@@ -48,10 +50,150 @@ def read_faults(seq_dir):
     return list(doc.get('faults') or [])
 
 
+def parse_value(text):
+    """Return a command-line value parsed as YAML (numbers, bools, lists as tuples), else text.
+
+    ``2e-4`` is a number too (YAML 1.1 reads exponents without a dot as strings).
+    """
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return tuple(value) if isinstance(value, list) else value
+
+
+def parse_overrides(items):
+    """Return ``{name: value}`` from ``NAME=VALUE`` strings (benchmarks' parameter overrides).
+
+    Raises
+    ------
+    ValueError
+        For an item without ``=``.
+    """
+    out = {}
+    for item in items:
+        name, sep, text = item.partition('=')
+        if not sep:
+            raise ValueError(f'{item!r}: need NAME=VALUE')
+        out[name] = parse_value(text)
+    return out
+
+
+@dataclass
+class PipelineFrame:
+    """One frame through :class:`Pipeline`.
+
+    Attributes
+    ----------
+    index : int
+    stamp : int
+        Nanoseconds.
+    frame : dict
+        ``(camera, topic) -> decoded message`` as :func:`clothmocap_core.sequence.iter_frames`.
+    images : dict
+        Camera name -> (h, w, 3) uint8 image or None.
+    masks : dict
+        Camera name -> (h, w) uint8 first-round silhouette or None (missing or rejected).
+    faulted : list of bool
+        Per camera (rig order): the segmenter judged the image faulted.
+    result : clothmocap_tracker.tracker.FrameResult
+    seg_seconds, track_seconds, cpu_seconds : float
+        Wall time of the segmentations; of the tracking and the prior prediction; thread CPU
+        time of both.
+    """
+
+    index: int
+    stamp: int
+    frame: dict
+    images: dict
+    masks: dict
+    faulted: list
+    result: object
+    seg_seconds: float
+    track_seconds: float
+    cpu_seconds: float
+
+
+class Pipeline:
+    """The node graph's cores in one process: the loop every in-process benchmark runs.
+
+    One :class:`~clothmocap_segmentation.levelset.Segmenter` per camera against the tracker's
+    predicted shape prior, then the tracker with its Fig. 5 rounds
+    (:class:`~clothmocap_tracker.inframe.InFrameLoop`), started from the camera images.
+    Constructing it is the set-up; :meth:`frames` runs the frames.
+
+    Parameters
+    ----------
+    seq : clothmocap_core.sequence.Sequence
+    seg_params : LevelSetParams or None
+        The segmentation nodes' parameters (None: their defaults).
+    tracker_params : TrackerParams or None
+    refine_rounds, refine_prior_lambda
+        The tracker node's parameters of the same names.
+    refine_seg_params : LevelSetParams or None
+        The other parameters of the refinement segmentations (None: the defaults).
+    """
+
+    def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
+                 refine_prior_lambda=0.2, refine_seg_params=None):
+        from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
+        from clothmocap_tracker.inframe import InFrameLoop
+        from clothmocap_tracker.tracker import Tracker, TrackerParams
+        self.seq = seq
+        self.rig = seq.rig
+        params = seg_params or LevelSetParams()
+        self.segmenters = {c.name: Segmenter(c.width, c.height, params)
+                           for c in self.rig.cameras}
+        self.tracker = Tracker(self.rig, seq.subject, tracker_params or TrackerParams())
+        self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
+                                seg_params=refine_seg_params)
+
+    def frames(self, max_frames=None, topics=None):
+        """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.
+
+        Parameters
+        ----------
+        max_frames : int or None
+            Stop after this many frames.
+        topics : tuple of str or None
+            Per-camera topics to decode (None: all); ``image_raw`` is needed.
+        """
+        from clothmocap_core.sequence import iter_frames
+        rig = self.rig
+        kw = {} if topics is None else {'topics': tuple(topics)}
+        priors = {}
+        for k, (stamp, frame) in enumerate(iter_frames(self.seq.bag_dir, rig, **kw)):
+            if max_frames is not None and k >= max_frames:
+                return
+            t0, c0 = time.perf_counter(), time.thread_time()
+            images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
+            masks, faulted = {}, []
+            for cam in rig.cameras:
+                img = images[cam.name]
+                try:
+                    masks[cam.name] = (None if img is None else
+                                       self.segmenters[cam.name].segment(img,
+                                                                         priors.get(cam.name)))
+                except ValueError:
+                    masks[cam.name] = None
+                faulted.append(bool(self.segmenters[cam.name].last_faulted))
+            t1 = time.perf_counter()
+            res = self.loop.track(masks, stamp, images=images)
+            priors = self.tracker.predict_priors()
+            t2 = time.perf_counter()
+            yield PipelineFrame(k, int(stamp), frame, images, masks, faulted, res, t1 - t0,
+                                t2 - t1, time.thread_time() - c0)
+
+
 def track_sequence(seq_dir, frames=None, refine_rounds=2, refine_prior_lambda=0.2,
                    progress=None):
     """
-    Segment and track a sequence in one process, as the node graph does.
+    Segment and track a sequence in one process, as the node graph does (:class:`Pipeline`).
 
     Parameters
     ----------
@@ -73,46 +215,24 @@ def track_sequence(seq_dir, frames=None, refine_rounds=2, refine_prior_lambda=0.
         (the segmenter flagged the image as faulted); ``cameras`` list of str; ``seconds``
         float.
     """
-    from clothmocap_core.sequence import iter_frames, load_sequence
-    from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-    from clothmocap_tracker.inframe import InFrameLoop
-    from clothmocap_tracker.tracker import Tracker, TrackerParams
-
+    from clothmocap_core.sequence import load_sequence
     seq = load_sequence(seq_dir, check_images=False)
-    rig = seq.rig
-    segmenters = {c.name: Segmenter(c.width, c.height, LevelSetParams())
-                  for c in rig.cameras}
-    tracker = Tracker(rig, seq.subject, TrackerParams())
-    loop = InFrameLoop(tracker, refine_rounds, refine_prior_lambda)
+    pipeline = Pipeline(seq, refine_rounds=refine_rounds,
+                        refine_prior_lambda=refine_prior_lambda)
     out = {'stamps': [], 'theta': [], 'M_root': [], 'outcome': [], 'reason': [], 'dropped': [],
-           'seg_faulted': [], 'cameras': list(rig.names)}
-    priors = {}
+           'seg_faulted': [], 'cameras': list(seq.rig.names)}
     t0 = time.perf_counter()
-    for k, (stamp, frame) in enumerate(iter_frames(seq.bag_dir, rig)):
-        if frames is not None and k >= frames:
-            break
-        t1 = time.perf_counter()
-        images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
-        masks, faulted = {}, []
-        for cam in rig.cameras:
-            img = images[cam.name]
-            try:
-                masks[cam.name] = (None if img is None else
-                                   segmenters[cam.name].segment(img, priors.get(cam.name)))
-            except ValueError:
-                masks[cam.name] = None
-            faulted.append(bool(segmenters[cam.name].last_faulted))
-        res = loop.track(masks, stamp, images=images)
-        priors = tracker.predict_priors()
-        out['stamps'].append(int(stamp))
+    for f in pipeline.frames(frames):
+        res = f.result
+        out['stamps'].append(f.stamp)
         out['theta'].append(np.asarray(res.theta, dtype=np.float64))
         out['M_root'].append(np.asarray(res.M_root, dtype=np.float64))
         out['outcome'].append(int(res.outcome))
         out['reason'].append(res.reason)
         out['dropped'].append(list(res.dropped))
-        out['seg_faulted'].append(faulted)
+        out['seg_faulted'].append(f.faulted)
         if progress is not None:
-            progress(k, res, time.perf_counter() - t1)
+            progress(f.index, res, f.seg_seconds + f.track_seconds)
     out['seconds'] = time.perf_counter() - t0
     for key, dtype in (('stamps', np.int64), ('theta', np.float64), ('M_root', np.float64),
                        ('outcome', np.int64), ('seg_faulted', bool)):
