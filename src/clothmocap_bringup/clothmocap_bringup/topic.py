@@ -10,6 +10,7 @@ Topic inspection on the live graph where ros2cli is absent: ``clothmocap topic l
 """
 
 import array
+import contextlib
 import math
 import sys
 import time
@@ -85,12 +86,35 @@ def _resolve_type(node, topic, msgtype, timeout):
         rclpy.spin_once(node, timeout_sec=0.1)
 
 
+@contextlib.contextmanager
+def _ros_node(name):
+    """Yield ``(node, stop)``: a node of its own context and the flag set on SIGINT/SIGTERM."""
+    import rclpy
+    stop = init_ros()
+    node = rclpy.create_node(name)
+    try:
+        yield node, stop
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _topic_class(node, args):
+    """Return the message class of ``args.topic`` (waiting ``args.wait``), or None.
+
+    None comes with one line on stderr (no publisher, unknown type).
+    """
+    try:
+        return message_class(_resolve_type(node, args.topic, args.type, args.wait))
+    except (LookupError, ValueError) as e:
+        print(str(e), file=sys.stderr)
+        return None
+
+
 def cmd_list(args, out=sys.stdout):
     """``clothmocap topic list``: print the live topics; return the exit status."""
     import rclpy
-    stop = init_ros()
-    node = rclpy.create_node('clothmocap_topic_list')
-    try:
+    with _ros_node('clothmocap_topic_list') as (node, stop):
         deadline = time.monotonic() + args.wait
         while time.monotonic() < deadline and not stop:
             rclpy.spin_once(node, timeout_sec=0.1)
@@ -104,22 +128,14 @@ def cmd_list(args, out=sys.stdout):
                 print(topic, file=out)
         out.flush()
         return 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def cmd_echo(args, out=sys.stdout):
     """``clothmocap topic echo``: print messages; return the exit status."""
     import rclpy
-    stop = init_ros()
-    node = rclpy.create_node('clothmocap_topic_echo')
-    try:
-        try:
-            msgtype = _resolve_type(node, args.topic, args.type, args.wait)
-            cls = message_class(msgtype)
-        except (LookupError, ValueError) as e:
-            print(str(e), file=sys.stderr)
+    with _ros_node('clothmocap_topic_echo') as (node, stop):
+        cls = _topic_class(node, args)
+        if cls is None:
             return 1
         count = [0]
         limit = 1 if args.once else args.count
@@ -140,9 +156,6 @@ def cmd_echo(args, out=sys.stdout):
                 break
             rclpy.spin_once(node, timeout_sec=0.1)
         return 0 if count[0] or not limit else 1
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 class RateMeter:
@@ -181,14 +194,9 @@ class RateMeter:
 def cmd_hz(args, out=sys.stdout):
     """``clothmocap topic hz``: print the rate once a second; return the exit status."""
     import rclpy
-    stop = init_ros()
-    node = rclpy.create_node('clothmocap_topic_hz')
-    try:
-        try:
-            msgtype = _resolve_type(node, args.topic, args.type, args.wait)
-            cls = message_class(msgtype)
-        except (LookupError, ValueError) as e:
-            print(str(e), file=sys.stderr)
+    with _ros_node('clothmocap_topic_hz') as (node, stop):
+        cls = _topic_class(node, args)
+        if cls is None:
             return 1
         meter = RateMeter(args.window)
         node.create_subscription(cls, args.topic, lambda raw: meter.tick(time.monotonic()),
@@ -215,9 +223,6 @@ def cmd_hz(args, out=sys.stdout):
                     break
             rclpy.spin_once(node, timeout_sec=0.05)
         return 0 if meter.total else 1
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def add_arguments(subparsers):
