@@ -369,8 +369,32 @@ def heaviside(phi, epsilon):
     -------
     h : (...) float32 in [0, 1]
     """
-    return (0.5 * (1.0 + erf(phi * np.float32(1.0 / (math.sqrt(2.0) * epsilon))))).astype(
-        np.float32)
+    scale = 1.0 / (math.sqrt(2.0) * epsilon)
+    if _heaviside_fused is not None:
+        phi = np.ascontiguousarray(phi, np.float32)
+        out = np.empty_like(phi)
+        _heaviside_fused(phi.reshape(-1), scale, 6.0 * epsilon, out.reshape(-1))
+        return out
+    return (0.5 * (1.0 + erf(phi * np.float32(scale)))).astype(np.float32)
+
+
+def _heaviside_py(phi, scale, cut, out):
+    """Loop of :func:`heaviside`; ``erf`` only where ``|Phi| < cut`` (6 epsilon: beyond it
+    ``H`` is 0 or 1 in float32 anyway)."""
+    for i in range(phi.size):
+        v = phi[i]
+        if v >= cut:
+            out[i] = 1.0
+        elif v <= -cut:
+            out[i] = 0.0
+        else:
+            out[i] = 0.5 * (1.0 + math.erf(v * scale))
+
+
+if numba is not None:
+    _heaviside_fused = numba.njit(cache=True, nogil=True)(_heaviside_py)
+else:  # pragma: no cover
+    _heaviside_fused = None
 
 
 def heaviside_derivative(phi, epsilon):
@@ -560,6 +584,7 @@ def _warm_up():
     if not _WARM and _evolve_fused is not None:
         z = np.zeros((4, 4), np.float32)
         _evolve_fused(z, z, z, True, 1.0, 1.0, 0.5, 0.1, 2.0, 6.0, np.empty_like(z))
+        heaviside(z, 1.0)
         BackgroundModel(4, 4).observe(np.zeros((4, 4, 3), np.float32), np.ones((4, 4), bool))
         _WARM.append(True)
 
@@ -1128,7 +1153,7 @@ class Segmenter:
         reach = p.prior_reach * p.band
         phi0 = None
         if prior is not None:
-            phi0 = np.clip(signed_distance(resize_mask(prior, self.work_size)), -reach, reach)
+            phi0 = self._state_sdf(resize_mask(prior, self.work_size), reach)
             if not (phi0 > 0).any():
                 phi0 = None   # the model projects outside the image: no usable prior
         bg = self.background
