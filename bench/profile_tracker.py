@@ -127,7 +127,8 @@ def run(args, timer=None):
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
     pipeline = Pipeline(
         seq, seg_params=dataclasses.replace(levelset.LevelSetParams(), prior_lambda=args.lambda1),
-        refine_rounds=args.rounds - 1, refine_prior_lambda=args.lambda2)
+        refine_rounds=args.rounds - 1, refine_prior_lambda=args.lambda2,
+        refine_workers=args.workers)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     Ms, ths, errs, walls, cpus = [], [], [], [], []
     if timer is not None and args.warmup == 0:
@@ -178,11 +179,16 @@ def main():
     ap.add_argument('--cprofile', type=int, default=0, metavar='N',
                     help='profile with cProfile and print the top N functions (cumulative)')
     ap.add_argument('--no-stages', action='store_true', help='do not wrap the stages')
+    ap.add_argument('--workers', type=int, default=1,
+                    help='threads of the refinement rounds (the tracker node\'s '
+                    'refine_workers); more than 1 needs --no-stages')
     ap.add_argument('--clock', choices=('cpu', 'wall'), default='cpu',
                     help='stage times as CPU time of the thread (default; robust on a shared '
                     'machine) or wall clock')
     args = ap.parse_args()
 
+    if args.workers > 1 and not (args.no_stages or args.cprofile):
+        ap.error('--workers > 1 needs --no-stages (the stage timer is not thread-safe)')
     clock = time.thread_time if args.clock == 'cpu' else time.perf_counter
     timer = None if args.no_stages or args.cprofile else install(StageTimer(clock))
     if args.cprofile:

@@ -137,10 +137,12 @@ class Pipeline:
         The tracker node's parameters of the same names.
     refine_seg_params : LevelSetParams or None
         The other parameters of the refinement segmentations (None: the defaults).
+    refine_workers : int
+        The tracker node's ``refine_workers``: threads of the refinement rounds.
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
-                 refine_prior_lambda=0.2, refine_seg_params=None):
+                 refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -151,7 +153,7 @@ class Pipeline:
                            for c in self.rig.cameras}
         self.tracker = Tracker(self.rig, seq.subject, tracker_params or TrackerParams())
         self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
-                                seg_params=refine_seg_params)
+                                seg_params=refine_seg_params, workers=refine_workers)
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.
@@ -170,7 +172,7 @@ class Pipeline:
         for k, (stamp, frame) in enumerate(iter_frames(self.seq.bag_dir, rig, **kw)):
             if max_frames is not None and k >= max_frames:
                 return
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0, c0 = time.perf_counter(), time.process_time()
             images = {c.name: frame.get((c.name, 'image_raw')) for c in rig.cameras}
             masks, faulted = {}, []
             for cam in rig.cameras:
@@ -187,7 +189,7 @@ class Pipeline:
             priors = self.tracker.predict_priors()
             t2 = time.perf_counter()
             yield PipelineFrame(k, int(stamp), frame, images, masks, faulted, res, t1 - t0,
-                                t2 - t1, time.thread_time() - c0)
+                                t2 - t1, time.process_time() - c0)
 
 
 def track_sequence(seq_dir, frames=None, refine_rounds=2, refine_prior_lambda=0.2,

@@ -14,6 +14,7 @@ Pure module (no rclpy); the tracker node and the benchmarks share it.
 
 import copy
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 
 from .projection import project_model
 
@@ -34,14 +35,35 @@ class InFrameLoop:
         current estimate, so it can be trusted more than the prediction of the first round.
     seg_params : clothmocap_segmentation.levelset.LevelSetParams or None
         The other parameters of the refinement segmentations (None: the defaults).
+    workers : int
+        Threads that rasterize the priors and segment the cameras of a round side by side
+        (1: one after the other).  The level set's compiled kernels, OpenCV and the
+        rasterizer release the GIL, so on a multi-core machine the cameras run in parallel;
+        the results do not depend on this number.
     """
 
-    def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None):
+    def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
+        self.workers = max(1, int(workers))
         self.segmenters = {}
+        self._pool = None
+
+    def _map(self, fn, items):
+        """Return ``[fn(*item) for item in items]``, on the worker threads if there are any."""
+        if self.workers <= 1 or len(items) <= 1:
+            return [fn(*item) for item in items]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix='inframe')
+        return list(self._pool.map(lambda item: fn(*item), items))
+
+    def close(self):
+        """Stop the worker threads (they are started again if needed)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def _segmenter(self, cam):
         seg = self.segmenters.get(cam.name)
@@ -56,8 +78,16 @@ class InFrameLoop:
         """Return the model silhouette at ``result``'s estimate per camera, (h, w) uint8."""
         tr = self.tracker
         V, F, S = tr._model(result.M_root, result.theta, result.cloth)
-        return {c.name: project_model(c, V, F, S, 1.0, with_contour=False).mask
-                for c in tr.rig.cameras}
+        cams = tr.rig.cameras
+        masks = self._map(lambda c: project_model(c, V, F, S, 1.0, with_contour=False).mask,
+                          [(c,) for c in cams])
+        return {c.name: m for c, m in zip(cams, masks)}
+
+    def _segment(self, cam, image, prior):
+        try:
+            return self._segmenter(cam).segment(image, prior)
+        except ValueError:
+            return None
 
     def track(self, silhouettes, stamp_ns, images=None):
         """Track one frame with ``rounds`` refinement rounds.
@@ -86,14 +116,12 @@ class InFrameLoop:
             priors = self.current_priors(res)
             for a, v in state.items():
                 setattr(tr, a, v)
-            for cam in tr.rig.cameras:
-                img = images.get(cam.name)
-                if img is None or masks.get(cam.name) is None or not masks[cam.name].any():
-                    continue          # a camera missing, rejected or faulted (empty mask)
-                try:
-                    masks[cam.name] = self._segmenter(cam).segment(img, priors[cam.name])
-                except ValueError:
-                    masks[cam.name] = None
+            # A camera missing, rejected or faulted (empty mask) is not segmented again.
+            jobs = [(cam, images[cam.name], priors[cam.name]) for cam in tr.rig.cameras
+                    if images.get(cam.name) is not None and masks.get(cam.name) is not None
+                    and masks[cam.name].any()]
+            for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
+                masks[cam.name] = mask
         res = tr.track(masks, stamp_ns)
         res.refined = masks
         return res

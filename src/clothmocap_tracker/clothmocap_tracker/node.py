@@ -191,6 +191,10 @@ class TrackerNode(Node):
         self.declare_parameter('refine_prior_lambda', 0.2, d(
             description='Shape prior weight of the refinement segmentations',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
+        self.declare_parameter('refine_workers', 2, d(
+            description='Threads segmenting the cameras of a refinement round side by side '
+            '(1: one after the other); the estimates do not depend on it',
+            integer_range=[IntegerRange(from_value=1, to_value=16, step=1)]))
         self.declare_parameter('init_from_images', defaults.init_from_images, d(
             description='Start the track from the camera images (camK/image_raw, region-based) '
             'instead of the first silhouettes'))
@@ -217,7 +221,8 @@ class TrackerNode(Node):
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)
         self.loop = InFrameLoop(self.tracker, self.get_parameter('refine_rounds').value,
-                                self.get_parameter('refine_prior_lambda').value)
+                                self.get_parameter('refine_prior_lambda').value,
+                                workers=self.get_parameter('refine_workers').value)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

@@ -24,11 +24,11 @@ def _lagging(masks, dx):
     return {n: np.roll(m, dx, axis=1) for n, m in masks.items()}
 
 
-def _run(rounds, rig, subject, frames):
+def _run(rounds, rig, subject, frames, workers=2, poses=None):
     tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
     M0, th0 = frames[0][0], frames[0][1]
     tr.reset(initial=(M0, th0))
-    loop = InFrameLoop(tr, rounds=rounds)
+    loop = InFrameLoop(tr, rounds=rounds, workers=workers)
     rng = np.random.default_rng(3)
     errs = []
     for k, (M, th) in enumerate(frames):
@@ -36,9 +36,12 @@ def _run(rounds, rig, subject, frames):
         res = loop.track(_lagging(truth, 0 if k == 0 else 7), k * 40_000_000,
                          images=_images(rig, truth, rng))
         assert res.frame_index == k and tr.frame_index == k + 1
+        if poses is not None:
+            poses.append((res.M_root.copy(), res.theta.copy()))
         pel = subject.joints['pelvis']
         errs.append(np.linalg.norm((res.M_root[:3, :3] @ pel + res.M_root[:3, 3])
                                    - (M[:3, :3] @ pel + M[:3, 3])))
+    loop.close()
     return np.array(errs), tr
 
 
@@ -54,3 +57,16 @@ def test_refinement_rounds_correct_lagging_silhouettes():
     # The 7 px lag (about 8 cm at 3.6 m) pulls the plain pass off; the rounds recover the pose.
     assert plain[1:].mean() > 0.03
     assert refined[1:].mean() < 0.5 * plain[1:].mean()
+
+
+def test_refinement_threads_do_not_change_the_estimates():
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M, th = ss.walk(4)
+    frames = list(zip(M, th))
+    serial, threaded = [], []
+    _run(2, rig, subject, frames, workers=1, poses=serial)
+    _run(2, rig, subject, frames, workers=3, poses=threaded)
+    for (Ma, tha), (Mb, thb) in zip(serial, threaded):
+        np.testing.assert_array_equal(Ma, Mb)
+        np.testing.assert_array_equal(tha, thb)
