@@ -73,7 +73,10 @@ class RegionInitParams:
     n_candidates : int
         Candidates kept after the coarse search (non-maximum suppressed) for the EM.
     suppression : float
-        Radius of the non-maximum suppression, m.
+        Radius of the non-maximum suppression, m.  With 4 candidates 0.3 m apart the search
+        missed the standing start of ``bags/untuned/makehuman_skirt_walking`` by 19 cm and
+        48 degrees although the energy at the true pose was higher (-292120 vs -292766): no
+        candidate started in its basin.  8 candidates 0.15 m apart find it (6 mm, 0.5 deg).
     em_iterations : int
         Density re-estimations per candidate.
     min_step : float
@@ -106,8 +109,8 @@ class RegionInitParams:
     grid_step: float = 0.05
     column_levels: int = 24
     n_headings: int = 12
-    n_candidates: int = 4
-    suppression: float = 0.3
+    n_candidates: int = 8
+    suppression: float = 0.15
     em_iterations: int = 4
     min_step: float = 0.005
     min_heading_step: float = math.radians(1.0)
