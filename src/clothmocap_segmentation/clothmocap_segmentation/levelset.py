@@ -82,7 +82,9 @@ class LevelSetParams:
     time_step : float
         Explicit Euler step of the evolution.
     llr_clip : float
-        Clip of the data term ``log p1 - log p2``, bounding the front speed.
+        Clip of the data term ``log p1 - log p2``, bounding the front speed and how far a
+        confident data term can move the contour from the prior (at 4 and ``prior_lambda``
+        0.09: about 8.9 px; at 2: 4.4 px, too little for a knee flexing 9 degrees a frame).
     em_every : int
         Re-estimate ``p1`` and ``p2`` every this many evolution steps (EM alternation).
     reinit_every : int
@@ -157,7 +159,7 @@ class LevelSetParams:
     epsilon: float = 1.0
     band: float = 6.0
     time_step: float = 1.0
-    llr_clip: float = 2.0
+    llr_clip: float = 4.0
     em_every: int = 4
     reinit_every: int = 4
     hist_blend: float = 0.5
