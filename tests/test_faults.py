@@ -7,8 +7,9 @@ process by the node graph's cores (:func:`clothmocap_bringup.inprocess.track_seq
 * corrupted cam2 frames (the paper's Fig. 7): within 5 frames after each fault the per-frame
   knee and hip errors are back below the 95th percentile of the sequence's fault-free frames;
 * cam1 dark for 20 frames: the segmentation flags every dark frame and tracking continues on
-  the other cameras about as well as on the fault-free frames (the issue's absolute targets are
-  printed by ``bench/faults.py``).
+  the other cameras about as well as it does over the same frames of the same sequence with
+  all four cameras (the control; the issue's absolute targets are printed by
+  ``bench/faults.py``).
 
 ``bench/faults.py`` prints the same figures on the 200-frame suite sequence.
 """
@@ -55,6 +56,25 @@ def figures(tmp_path_factory):
     return faults, track, fig
 
 
+@pytest.fixture(scope='module')
+def control(tmp_path_factory):
+    """Errors over the dark frames of the same sequence without the dark camera."""
+    pytest.importorskip('clothmocap_studio.sequence')
+    from clothmocap_bringup import inprocess
+    from clothmocap_core.sequence import load_sequence, read_ground_truth
+    from clothmocap_studio.sequence import Manifest, generate
+    doc = dict(MANIFEST, faults={k: v for k, v in MANIFEST['faults'].items() if k != 'dark'})
+    seq = str(tmp_path_factory.mktemp('control') / 'seq')
+    generate(Manifest(doc, where='test_faults control'), seq)
+    track = inprocess.track_sequence(seq)
+    s = load_sequence(seq, check_images=False)
+    err = inprocess.frame_errors(track, read_ground_truth(s.bag_dir), s.subject.joints['pelvis'])
+    ks = np.arange(DARK_START, DARK_START + DARK_FRAMES)
+    rms = {k: float(np.sqrt(np.mean(err[k][ks] ** 2))) for k in ('knee', 'hip', 'root_mm')}
+    print(f'\ncontrol, frames {ks[0]}-{ks[-1]} with every camera: {rms}')
+    return rms
+
+
 def test_the_sequence_has_the_faults(figures):
     faults, track, fig = figures
     assert len(track['stamps']) == FRAMES
@@ -72,20 +92,21 @@ def test_track_recovers_within_5_frames_of_corrupted_frames(figures):
     assert not late, f'p95 knee {fig["p95"]["knee"]:.2f} hip {fig["p95"]["hip"]:.2f}: {late}'
 
 
-def test_dark_camera_does_not_derail_the_track(figures):
+def test_dark_camera_does_not_derail_the_track(figures, control):
     # The issue's absolute targets (knee <= 3, hip <= 4 deg, root <= 20 mm over the dark
     # frames) are printed by bench/faults.py; this short skirt walk misses the hip target even
-    # without faults (fault-free hip RMS about 7.6 deg), so here the dark frames must be tracked
-    # about as well as the fault-free ones.  A dark view whose silhouette echoed the shape
-    # prior derailed the track (knee RMS 41 deg on skirt_walking).
+    # with every camera (about 6.8 deg over these frames), so here the dark frames are held
+    # to the same frames tracked with all four cameras.  Losing one of four views costs
+    # something (measured: knee 3.0 -> 3.8, hip 6.8 -> 7.3 deg, root 10 -> 13 mm); a dark
+    # view whose silhouette echoed the shape prior derailed the track (knee RMS 41 deg on
+    # skirt_walking), which these bounds catch.
     _, _, fig = figures
     (dark,) = fig['dark']
     assert (dark['first'], dark['last']) == (DARK_START, DARK_START + DARK_FRAMES - 1)
     assert dark['detected'] == DARK_FRAMES
-    ref = fig['fault_free_rms']
-    assert dark['knee'] <= max(3.0, 1.25 * ref['knee']), (dark, ref)
-    assert dark['hip'] <= max(4.0, 1.25 * ref['hip']), (dark, ref)
-    assert dark['root_mm'] <= max(20.0, 1.25 * ref['root_mm']), (dark, ref)
+    assert dark['knee'] <= max(3.0, control['knee'] + 1.5), (dark, control)
+    assert dark['hip'] <= max(4.0, control['hip'] + 1.5), (dark, control)
+    assert dark['root_mm'] <= max(20.0, control['root_mm'] + 10.0), (dark, control)
 
 
 def test_benchmark_overrides_parse_numbers_lists_and_reject_a_missing_value():
