@@ -12,15 +12,10 @@ prior and registers again from the state the tracker had before the frame.
 Pure module (no rclpy); the tracker node and the benchmarks share it.
 """
 
-import copy
 import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 
 from .projection import project_model
-
-#: Tracker attributes that a refinement round must not advance (one frame, one update).
-TRACK_STATE = ('history', 'cloth', 'wind', 'frame_index', 'last', 'defects')
-
 
 class InFrameLoop:
     """Refine each frame by re-segmenting with the model at the current estimate.
@@ -77,7 +72,7 @@ class InFrameLoop:
     def current_priors(self, result):
         """Return the model silhouette at ``result``'s estimate per camera, (h, w) uint8."""
         tr = self.tracker
-        V, F, S = tr._model(result.M_root, result.theta, result.cloth)
+        V, F, S = tr.posed_model(result.M_root, result.theta, result.cloth)
         cams = tr.rig.cameras
         masks = self._map(lambda c: project_model(c, V, F, S, 1.0, with_contour=False).mask,
                           [(c,) for c in cams])
@@ -111,11 +106,10 @@ class InFrameLoop:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
         for _ in range(self.rounds):
-            state = {a: copy.copy(getattr(tr, a)) for a in TRACK_STATE}
+            state = tr.state()
             res = tr.track(masks, stamp_ns)
             priors = self.current_priors(res)
-            for a, v in state.items():
-                setattr(tr, a, v)
+            tr.restore(state)
             # A camera missing, rejected or faulted (empty mask) is not segmented again.
             jobs = [(cam, images[cam.name], priors[cam.name]) for cam in tr.rig.cameras
                     if images.get(cam.name) is not None and masks.get(cam.name) is not None

@@ -14,6 +14,7 @@ kept with the outcome ``REINITIALIZED`` and its reason.  Box-like silhouettes ne
 standing start.
 """
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 import math
@@ -284,6 +285,18 @@ class Tracker:
                             np.clip(np.asarray(th, dtype=np.float64), self.lower, self.upper))
         self.last = None
 
+    #: Attributes advanced by :meth:`track` (one frame, one update).
+    STATE = ('history', 'cloth', 'wind', 'frame_index', 'last', 'defects')
+
+    def state(self):
+        """Return a snapshot of the track (for :meth:`restore`: a trial :meth:`track`)."""
+        return {a: copy.copy(getattr(self, a)) for a in self.STATE}
+
+    def restore(self, state):
+        """Return to a snapshot taken by :meth:`state`."""
+        for a in self.STATE:
+            setattr(self, a, state[a])
+
     @property
     def initialized(self):
         """Return True once a pose is being tracked."""
@@ -293,8 +306,26 @@ class Tracker:
     def _transforms(self, M_root, theta):
         return posemod.world_joint_axes(M_root, theta, self.subject.twists)[2]
 
-    def _model(self, M_root, theta, cloth, T=None):
-        """Return posed (vertices, faces, vertex segment) of body plus garment."""
+    def posed_model(self, M_root, theta, cloth, T=None):
+        """
+        Return the body plus garment posed at ``(M_root, theta)``.
+
+        Parameters
+        ----------
+        M_root : (4, 4) float64
+        theta : (N_JOINTS,) float64
+        cloth : ClothState or None
+            The draped garment (world frame), or None for the body alone.
+        T : (S, 4, 4) float64, optional
+            The segments' world transforms, if already computed.
+
+        Returns
+        -------
+        V : (n, 3) float64
+        F : (m, 3) int
+        S : (n,) int
+            Vertex segment (garment vertices: ``CLOTH`` + the segment they hang from).
+        """
         if T is None:
             T = self._transforms(M_root, theta)
         V = np.empty_like(self.subject.vertices)
@@ -325,7 +356,7 @@ class Tracker:
         views = {}
         for it in range(1, n_iter + 1):
             w_axes, q_axes, T = posemod.world_joint_axes(M, th, self.subject.twists)
-            V, F, S = self._model(M, th, cloth, T)
+            V, F, S = self.posed_model(M, th, cloth, T)
             parts = []
             views = {}
             for ci, (cam, cont) in contours.items():
@@ -407,7 +438,7 @@ class Tracker:
     def _wind_images(self, M, th, contours):
         """Return per camera (image silhouette, body mask) at the wind scale."""
         scale = self.params.wind_scale
-        V, F, S = self._model(M, th, None)
+        V, F, S = self.posed_model(M, th, None)
         out = {}
         for ci, (cam, cont) in contours.items():
             body = project_model(cam, V, F, S, scale, with_contour=False).mask > 0
@@ -564,7 +595,7 @@ class Tracker:
         # Drop cameras whose silhouette disagrees with the prediction while the others agree.
         dropped = []
         if len(contours) >= 3:
-            V, F, S = self._model(M, th, cloth)
+            V, F, S = self.posed_model(M, th, cloth)
             ious = {ci: self._iou(project_model(cam, V, F, S, p.scale, with_contour=False),
                                   cont) for ci, (cam, cont) in contours.items()}
             med = float(np.median(list(ious.values())))
@@ -828,7 +859,7 @@ class Tracker:
         if cloth is not None:
             cloth = self._carry(cloth, self._transforms(*self.history[-1]),
                                 self._transforms(M, th))
-        V, F, S = self._model(M, th, cloth)
+        V, F, S = self.posed_model(M, th, cloth)
         out = {}
         for cam in self.rig.cameras:
             out[cam.name] = project_model(cam, V, F, S, scale, with_contour=False).mask
