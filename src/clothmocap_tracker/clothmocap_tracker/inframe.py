@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .projection import project_model
 
+
 class InFrameLoop:
     """Refine each frame by re-segmenting with the model at the current estimate.
 
