@@ -305,7 +305,6 @@ def generate(man, out, overwrite=False, progress=False):
     save_rig(rig, os.path.join(out, 'rig.yaml'))
     save_subject(subj, out)
     bag = _BagOut(os.path.join(out, 'bag'), man.storage, cams, man.masks)
-    nb = len(subj.vertices)
     X_cloth = None
     if studio.sim is not None:
         X_cloth = studio.sim.reset(M[0], theta[0])
