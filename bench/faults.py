@@ -14,11 +14,14 @@ faults and prints, against the sequence's ground truth:
   issue's targets (knee <= 3 deg, hip <= 4 deg, root <= 20 mm).
 
 Default sequences: ``bags/skirt_walking`` (cam2 corrupted at frames 64, 65, 131) and a
-dark-camera variant of it, generated into ``--tmp`` on first use (cam1 dark, frames 100-119).
+dark-camera variant of it, generated into ``--tmp`` on first use (cam1 dark, frames 100-119);
+skirt_walking is then the dark variant's control (same motion and images, no dark camera).
+``--control`` gives any studio sequence with a dark camera such a control: its manifest
+(``studio.yaml``) generated again without the dark faults.
 
 Usage::
 
-    python bench/faults.py [SEQ ...] [--frames N] [--tmp /tmp/clothmocap_faults]
+    python bench/faults.py [SEQ ...] [--control] [--frames N] [--tmp /tmp/clothmocap_faults]
                            [--json FILE]
 """
 
@@ -37,15 +40,10 @@ ROOT = os.path.dirname(HERE)
 DARK = {'camera': 'cam1', 'start': 100, 'frames': 20}
 
 
-def make_dark_variant(tmp):
-    """Generate ``bags/skirt_walking.yaml`` with a dark camera instead of corrupt frames."""
+def _generate(doc, tmp):
+    """Generate the studio manifest ``doc`` into ``tmp/<name>`` (kept if already there)."""
     from clothmocap_studio.sequence import Manifest, generate
-    with open(os.path.join(ROOT, 'bags', 'skirt_walking.yaml')) as f:
-        doc = yaml.safe_load(f)
-    doc = copy.deepcopy(doc)
-    doc['name'] = 'skirt_walking_dark'
-    doc['faults'] = {'dark': [dict(DARK)]}
-    out = os.path.join(tmp, 'skirt_walking_dark')
+    out = os.path.join(tmp, doc['name'])
     info = os.path.join(out, 'studio.yaml')
     if os.path.isfile(info):
         with open(info) as f:
@@ -53,8 +51,32 @@ def make_dark_variant(tmp):
                 return out
     os.makedirs(tmp, exist_ok=True)
     print(f'generating {out} ...', flush=True)
-    generate(Manifest(doc, where='skirt_walking_dark'), out, overwrite=True)
+    generate(Manifest(doc, where=doc['name']), out, overwrite=True)
     return out
+
+
+def make_dark_variant(tmp):
+    """Generate ``bags/skirt_walking.yaml`` with a dark camera instead of corrupt frames."""
+    with open(os.path.join(ROOT, 'bags', 'skirt_walking.yaml')) as f:
+        doc = copy.deepcopy(yaml.safe_load(f))
+    doc['name'] = 'skirt_walking_dark'
+    doc['faults'] = {'dark': [dict(DARK)]}
+    return _generate(doc, tmp)
+
+
+def make_control(seq, tmp):
+    """Generate studio sequence ``seq`` again without its dark faults; None if it has none."""
+    info = os.path.join(seq, 'studio.yaml')
+    if not os.path.isfile(info):
+        return None
+    with open(info) as f:
+        doc = copy.deepcopy((yaml.safe_load(f) or {}).get('manifest') or {})
+    faults = doc.get('faults') or {}
+    if not faults.get('dark'):
+        return None
+    doc['faults'] = {k: v for k, v in faults.items() if k != 'dark'}
+    doc['name'] = f'{doc.get("name", os.path.basename(os.path.normpath(seq)))}_control'
+    return _generate(doc, tmp)
 
 
 def run_one(seq, frames, window):
@@ -125,6 +147,8 @@ def main():
                     'ground truth (default: bags/skirt_walking and its dark variant)')
     ap.add_argument('--frames', type=int, default=None, help='only the first N frames')
     ap.add_argument('--window', type=int, default=5, help='frames allowed for recovery')
+    ap.add_argument('--control', action='store_true', help='also track each sequence with a '
+                    'dark camera again without it (generated into --tmp) and compare')
     ap.add_argument('--tmp', default='/tmp/clothmocap_faults',
                     help='where the dark-camera variant is generated')
     ap.add_argument('--json', metavar='FILE', help='write the figures as JSON')
@@ -137,6 +161,9 @@ def main():
             print(f'{seq}: not a sequence directory (no rig.yaml)', file=sys.stderr)
             return 2
         results.append(run_one(seq, args.frames, args.window))
+        control = make_control(seq, args.tmp) if args.control and not default else None
+        if control is not None:
+            print_control(results[-1], run_one(control, args.frames, args.window))
     if default:
         # The dark variant differs from skirt_walking only in its faults: a control.
         print_control(results[1], results[0])
