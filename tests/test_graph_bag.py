@@ -162,7 +162,9 @@ def test_replay_record_round_trip(tmp_path, ros_environ):
             env=ros_environ, capture_output=True, text=True, timeout=60)
         assert player.returncode == 0, player.stderr
         assert '"event":"done"' in player.stdout
-        time.sleep(0.5)
+        # Stop once the last frame's status is written: a fixed 0.5 s wait lost the last
+        # image on a loaded machine (load average 6); the recorder's drain takes the rest.
+        _wait_for_line(rec, '"event":"status","n":8,', timeout=30)
     finally:
         rec.send_signal(signal.SIGINT)
     rc, rec_out, rec_err = _finish(rec)
