@@ -201,7 +201,9 @@ def test_interrupt_leaves_readable_bag(tmp_path, signum, status):
     js = [bagio.stamp_of(m) for _, m in msgs['/joint_states']]
     st = [bagio.stamp_of(m) for _, m in msgs['/tracking_status']]
     assert st == stamps[:done] and js[:done] == stamps[:done]
-    time.sleep(0.5)
+    deadline = time.monotonic() + 5.0   # orphans are reaped by init, not at once
+    while _descendants_alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert not _descendants_alive(children)
 
 
