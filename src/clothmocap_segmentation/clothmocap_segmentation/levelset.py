@@ -133,6 +133,9 @@ class LevelSetParams:
     shadow_min : float
         Darkening factors in ``[shadow_min, 1]`` of the background colour (same chromaticity)
         are explained by the background model (cast and contact shadows); 1 disables this.
+    shadow_outside_prior : bool
+        Explain shadows only outside the shape prior (by ``background_margin``), none without
+        a prior: dark legwear on a grey floor has the floor's chromaticity too.
     background_modes : bool
         Learn the background online as the per-pixel most stable colour
         (:meth:`BackgroundModel.observe`) from every frame instead of a running average over
@@ -179,6 +182,7 @@ class LevelSetParams:
     background_online: bool = True
     background_every: int = 2
     shadow_min: float = 1.0
+    shadow_outside_prior: bool = True
     background_modes: bool = True
     stable_frames: float = 30.0
     outside_frames: float = 2.0
@@ -873,7 +877,7 @@ class BackgroundModel:
             return slice(None, None, step), slice(None, None, step)
         return slice(roi[0], roi[1], step), slice(roi[2], roi[3], step)
 
-    def mahalanobis2(self, image, gain, roi=None, step=1):
+    def mahalanobis2(self, image, gain, roi=None, step=1, shadow=None):
         """Return the squared distance ``|I - g mu|^2 / sigma^2`` (inf where unknown).
 
         Parameters
@@ -884,6 +888,8 @@ class BackgroundModel:
         roi : tuple (y0, y1, x0, x1) or None (whole image)
         step : int
             Sub-sampling stride of the window.
+        shadow : (h, w) bool, optional
+            Where the shadow explanation applies (default: everywhere).
 
         Returns
         -------
@@ -903,7 +909,10 @@ class BackgroundModel:
             sdiff = image - alpha * mu
             sdiff *= sdiff
             d2s = (sdiff[..., 0] + sdiff[..., 1] + sdiff[..., 2]) / var
-            np.minimum(d2, d2s, out=d2)
+            if shadow is None:
+                np.minimum(d2, d2s, out=d2)
+            else:
+                np.minimum(d2, d2s, out=d2, where=shadow)
         d2[~self.known[ys, xs]] = np.inf
         return d2
 
@@ -1043,7 +1052,9 @@ class Segmenter:
             return phi0.copy()
         if self.background.any_known:
             gain = self.background.gain(work_f, np.ones((h, w), bool))
-            d2 = self.background.mahalanobis2(work_f, gain)
+            # No prior: no shadow explanation either (see ``shadow_outside_prior``).
+            d2 = self.background.mahalanobis2(
+                work_f, gain, shadow=np.zeros((h, w), bool) if p.shadow_outside_prior else None)
             change = (d2 > p.change_threshold).astype(np.uint8)
             change = cv2.morphologyEx(change, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
             change = cv2.morphologyEx(change, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
@@ -1197,7 +1208,13 @@ class Segmenter:
             phi0_r = None if phi0 is None else phi0[y0:y1, x0:x1]
             bg_dens = None
             if use_bg:
-                d2 = bg.mahalanobis2(work_f[y0:y1, x0:x1], gain, roi)
+                shadow = None
+                if p.shadow_outside_prior:
+                    # Dark clothes on a grey floor look like its shadow: only where the
+                    # model is not (a contact shadow beside the feet) is a shadow background.
+                    shadow = (np.zeros((y1 - y0, x1 - x0), bool) if phi0 is None
+                              else phi0[y0:y1, x0:x1] < -p.background_margin)
+                d2 = bg.mahalanobis2(work_f[y0:y1, x0:x1], gain, roi, shadow=shadow)
                 bg_dens = (bg.density(d2, gain, roi),
                            np.float32(p.background_weight) * bg.known[y0:y1, x0:x1])
             phi_r = np.clip(phi_prev[y0:y1, x0:x1], -p.band, p.band)

@@ -42,6 +42,8 @@ LEVELSET_PARAMETERS = {
     'background_weight': 'weight of the per-pixel background model in p2',
     'background_rate': 'learning rate of the background model',
     'background_online': 'learn the background model online from background pixels',
+    'shadow_min': 'darkest shadow (factor of the background colour) taken as background '
+                  'outside the shape prior (1: none)',
 }
 
 _LEVELSET_RESTART = {'scale'}

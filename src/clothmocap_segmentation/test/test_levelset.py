@@ -259,3 +259,45 @@ def test_shadow_is_background_but_a_new_colour_is_not():
     strict = ls.BackgroundModel(32, 24)                          # shadow_min = 1: no tolerance
     strict.learn(np.stack([plate] * 3))
     assert np.median(strict.mahalanobis2(shadow, 1.0)) > 25.0
+
+
+def test_shadow_explained_only_where_allowed():
+    rng = np.random.default_rng(8)
+    plate = _textured(24, 32, 150, 20, rng)
+    model = ls.BackgroundModel(32, 24, shadow_min=0.5)
+    model.learn(np.stack([plate] * 3))
+    dark = plate.astype(np.float32) * 0.7
+    allowed = np.zeros((24, 32), bool)
+    allowed[:, :16] = True
+    d2 = model.mahalanobis2(dark, 1.0, shadow=allowed)
+    assert np.median(d2[:, :16]) < 1.0 and np.median(d2[:, 16:]) > 25.0
+
+
+def test_contact_shadow_is_background_but_dark_legwear_in_the_prior_is_not():
+    """Grey floor, a leg in dark grey tights (the floor's chromaticity) and its shadow."""
+    rng = np.random.default_rng(9)
+    h, w = 96, 128
+    floor = _textured(h, w, 160, 10, rng)
+    yy, xx = np.mgrid[:h, :w]
+    leg = (abs(xx - 50) < 9) & (yy > 15) & (yy < 80)
+    shadow = (abs(xx - 68) < 9) & (yy > 60) & (yy < 80)      # cast beside the foot
+    img = floor.astype(np.float32)
+    img[leg] *= 0.6
+    img[shadow] *= 0.6
+    img = img.astype(np.uint8)
+    prior = leg.astype(np.uint8) * 255
+    params = ls.LevelSetParams(scale=1.0, prior_lambda=0.09, background_online=False,
+                               shadow_min=0.5)
+    masks = {}
+    for label, kw in (('outside prior', {}), ('everywhere', {'shadow_outside_prior': False}),
+                      ('off', {'shadow_min': 1.0})):
+        seg = ls.Segmenter(w, h, ls.LevelSetParams(**{**params.__dict__, **kw}))
+        seg.learn_background([floor] * 3)
+        for _ in range(3):
+            masks[label] = seg.segment(img, prior) > 0
+    m = masks['outside prior']
+    assert syn.iou(m, leg) > 0.9, syn.iou(m, leg)
+    far = shadow & (xx > 59 + 4)                # beyond background_margin of the prior
+    assert m[far].mean() < 0.05
+    assert masks['off'][far].mean() > 0.2    # without the shadow model: partly foreground
+    assert syn.iou(masks['everywhere'], leg) < 0.7    # tights explained as the floor's shadow
