@@ -1209,7 +1209,7 @@ class Segmenter:
             bg_dens = None
             if use_bg:
                 shadow = None
-                if p.shadow_outside_prior:
+                if p.shadow_outside_prior and p.shadow_min < 1.0:
                     # Dark clothes on a grey floor look like its shadow: only where the
                     # model is not (a contact shadow beside the feet) is a shadow background.
                     shadow = (np.zeros((y1 - y0, x1 - x0), bool) if phi0 is None
