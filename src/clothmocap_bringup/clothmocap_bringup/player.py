@@ -355,14 +355,38 @@ class Player:
             while (time.monotonic() < deadline and not self.stop
                    and not all(self._frame_done(s) for s in self.published)):
                 rclpy.spin_once(self.node, timeout_sec=0.05)
+        unacked = self.flush()
         summary = dict(frames=self.frames_published, interrupted=bool(self.stop),
                        skipped_duplicates=len(self.skipped))
+        if unacked:
+            summary['unacknowledged_topics'] = unacked
         if self.mode != 'replay':
             missing = sum(max(n - self.status_count[s], 0) for s, n in self.published.items())
             summary.update(missing_status=missing, timeouts=len(self.timeouts), late=self.late,
                            outcomes={str(k): v for k, v in sorted(self.outcomes.items())},
                            unexpected_status=self.unexpected_status)
         return summary
+
+    def flush(self, timeout=2.0):
+        """Wait until the subscribers acknowledged every message published (reliable QoS).
+
+        Without this the last messages were lost when the player exited right after
+        publishing them (its DDS participant gone before they were sent: 7 of 8 frames
+        recorded, in a test on a loaded machine).
+
+        Returns
+        -------
+        list of str
+            Topics still not acknowledged after ``timeout`` seconds (e.g. a subscriber died).
+        """
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
+        late = []
+        for topic, pub in self.publishers.items():
+            left = max(deadline - time.monotonic(), 0.0)
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                late.append(topic)
+        return late
 
     def close(self):
         """Close the bag."""
