@@ -6,9 +6,11 @@ talk over DDS in an isolated free ROS domain (clothmocap_bringup.dds.ros_env).
 """
 
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -120,27 +122,59 @@ def _module(name, *args):
     return [sys.executable, '-m', f'clothmocap_bringup.{name}', *args]
 
 
+def _pipes(proc):
+    """Read ``proc``'s stdout and stderr on threads (a blocking readline cannot time out)."""
+    if not hasattr(proc, 'lines'):
+        proc.lines, proc.err = queue.Queue(), []
+
+        def out():
+            for line in proc.stdout:
+                proc.lines.put(line)
+            proc.lines.put(None)
+
+        def err():
+            proc.err.extend(proc.stderr)
+
+        proc.readers = [threading.Thread(target=f, daemon=True) for f in (out, err)]
+        for t in proc.readers:
+            t.start()
+    return proc.lines
+
+
 def _finish(proc, timeout=30):
+    q = _pipes(proc)
     try:
-        out, err = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'{proc.args} timed out\n{err[-3000:]}')
-    return proc.returncode, out, err
+        proc.wait()
+        pytest.fail(f'{proc.args} timed out\n{"".join(proc.err)[-3000:]}')
+    for t in proc.readers:
+        t.join(timeout=10)
+    out = []
+    while not q.empty():
+        line = q.get()
+        if line is not None:
+            out.append(line)
+    return proc.returncode, ''.join(out), ''.join(proc.err)
 
 
 def _wait_for_line(proc, needle, timeout=20):
+    q = _pipes(proc)
     deadline = time.monotonic() + timeout
     lines = []
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
+    while True:
+        try:
+            line = q.get(timeout=max(deadline - time.monotonic(), 0.0))
+        except queue.Empty:
+            break
+        if line is None:        # end of output: keep the marker for _finish
+            q.put(None)
             break
         lines.append(line)
         if needle in line:
             return lines
-    pytest.fail(f'{needle!r} not seen from {proc.args[2]}; got {lines}')
+    pytest.fail(f'{needle!r} not seen from {proc.args[2]} within {timeout} s; got {lines}')
 
 
 def test_replay_record_round_trip(tmp_path, ros_environ):
