@@ -888,7 +888,7 @@ class BackgroundModel:
         roi : tuple (y0, y1, x0, x1) or None (whole image)
         step : int
             Sub-sampling stride of the window.
-        shadow : (h, w) bool, optional
+        shadow : (h, w) bool or bool, optional
             Where the shadow explanation applies (default: everywhere).
 
         Returns
@@ -1054,7 +1054,7 @@ class Segmenter:
             gain = self.background.gain(work_f, np.ones((h, w), bool))
             # No prior: no shadow explanation either (see ``shadow_outside_prior``).
             d2 = self.background.mahalanobis2(
-                work_f, gain, shadow=np.zeros((h, w), bool) if p.shadow_outside_prior else None)
+                work_f, gain, shadow=False if p.shadow_outside_prior else None)
             change = (d2 > p.change_threshold).astype(np.uint8)
             change = cv2.morphologyEx(change, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
             change = cv2.morphologyEx(change, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
@@ -1212,7 +1212,7 @@ class Segmenter:
                 if p.shadow_outside_prior and p.shadow_min < 1.0:
                     # Dark clothes on a grey floor look like its shadow: only where the
                     # model is not (a contact shadow beside the feet) is a shadow background.
-                    shadow = (np.zeros((y1 - y0, x1 - x0), bool) if phi0 is None
+                    shadow = (False if phi0 is None
                               else phi0[y0:y1, x0:x1] < -p.background_margin)
                 d2 = bg.mahalanobis2(work_f[y0:y1, x0:x1], gain, roi, shadow=shadow)
                 bg_dens = (bg.density(d2, gain, roi),
