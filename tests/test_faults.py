@@ -32,18 +32,25 @@ MANIFEST = {
 }
 
 
-@pytest.fixture(scope='module')
-def figures(tmp_path_factory):
+def _generate_and_track(tmp_path_factory, manifest, name):
+    """Generate ``manifest`` and track it in one process; return (seq dir, track, errors)."""
     pytest.importorskip('clothmocap_studio.sequence')
     from clothmocap_bringup import inprocess
     from clothmocap_core.sequence import load_sequence, read_ground_truth
     from clothmocap_studio.sequence import Manifest, generate
-    seq = str(tmp_path_factory.mktemp('faults') / 'seq')
-    generate(Manifest(MANIFEST, where='test_faults'), seq)
-    faults = inprocess.read_faults(seq)
+    seq = str(tmp_path_factory.mktemp(name) / 'seq')
+    generate(Manifest(manifest, where=f'test_faults {name}'), seq)
     track = inprocess.track_sequence(seq)
     s = load_sequence(seq, check_images=False)
     err = inprocess.frame_errors(track, read_ground_truth(s.bag_dir), s.subject.joints['pelvis'])
+    return seq, track, err
+
+
+@pytest.fixture(scope='module')
+def figures(tmp_path_factory):
+    from clothmocap_bringup import inprocess
+    seq, track, err = _generate_and_track(tmp_path_factory, MANIFEST, 'faults')
+    faults = inprocess.read_faults(seq)
     fig = inprocess.fault_figures(track, err, faults)
     print(f'\nfault-free frames {fig["fault_free"]}: p95 knee {fig["p95"]["knee"]:.2f} deg, hip '
           f'{fig["p95"]["hip"]:.2f} deg; RMS {fig["fault_free_rms"]}')
@@ -59,16 +66,8 @@ def figures(tmp_path_factory):
 @pytest.fixture(scope='module')
 def control(tmp_path_factory):
     """Errors over the dark frames of the same sequence without the dark camera."""
-    pytest.importorskip('clothmocap_studio.sequence')
-    from clothmocap_bringup import inprocess
-    from clothmocap_core.sequence import load_sequence, read_ground_truth
-    from clothmocap_studio.sequence import Manifest, generate
     doc = dict(MANIFEST, faults={k: v for k, v in MANIFEST['faults'].items() if k != 'dark'})
-    seq = str(tmp_path_factory.mktemp('control') / 'seq')
-    generate(Manifest(doc, where='test_faults control'), seq)
-    track = inprocess.track_sequence(seq)
-    s = load_sequence(seq, check_images=False)
-    err = inprocess.frame_errors(track, read_ground_truth(s.bag_dir), s.subject.joints['pelvis'])
+    _, _, err = _generate_and_track(tmp_path_factory, doc, 'control')
     ks = np.arange(DARK_START, DARK_START + DARK_FRAMES)
     rms = {k: float(np.sqrt(np.mean(err[k][ks] ** 2))) for k in ('knee', 'hip', 'root_mm')}
     print(f'\ncontrol, frames {ks[0]}-{ks[-1]} with every camera: {rms}')
