@@ -25,8 +25,8 @@ says so (outcome REINITIALIZED).
 
 import time
 
-from clothmocap_msgs.msg import ClothMesh, TrackingStatus, Wind as WindMsg
-from geometry_msgs.msg import Point, PoseStamped
+from clothmocap_msgs.msg import ClothMesh, TrackingStatus
+from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
@@ -37,7 +37,6 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, JointState
-from shape_msgs.msg import MeshTriangle
 from visualization_msgs.msg import Marker
 
 from clothmocap_core import kinematics as kin
@@ -46,6 +45,7 @@ from clothmocap_core.rig import load_rig
 from clothmocap_core.sequence import image_to_array
 from clothmocap_core.subject import load_subject
 
+from . import cdr
 from .inframe import InFrameLoop
 from .tracker import Tracker, TrackerParams
 
@@ -111,38 +111,26 @@ def pose_msg(M, header):
     return msg
 
 
-def cloth_msgs(result, garment_type, header):
-    """Return (ClothMesh, Marker) of a tracking result's garment (empty if none)."""
-    mesh = ClothMesh()
-    mesh.header = header
-    mesh.garment_type = GARMENT_CODES.get(garment_type, ClothMesh.GARMENT_NONE)
-    marker = Marker()
-    marker.header = header
-    marker.ns = 'cloth'
-    marker.id = 0
-    marker.type = Marker.TRIANGLE_LIST
+def cloth_cdr(result, garment_type, stamp_ns, frame_id):
+    """Return serialized (ClothMesh, Marker) of a tracking result's garment (empty if none).
+
+    Written from the arrays by :mod:`.cdr` (a Python object per point would cost about 18 ms
+    per frame for the skirt); the Marker is a TRIANGLE_LIST, or DELETE without a garment.
+    """
+    code = GARMENT_CODES.get(garment_type, ClothMesh.GARMENT_NONE)
     wind = result.wind
-    mesh.wind = WindMsg()
+    direction, force = (0.0, 0.0, 0.0), 0.0
     if wind is not None and float(wind.force) > 0:
-        d = np.asarray(wind.direction, dtype=np.float64)
-        mesh.wind.direction.x, mesh.wind.direction.y, mesh.wind.direction.z = (float(v)
-                                                                               for v in d)
-        mesh.wind.force = float(wind.force)
+        direction, force = np.asarray(wind.direction, dtype=np.float64), float(wind.force)
     cloth = result.cloth
     if cloth is None or len(cloth.vertices) == 0:
-        marker.action = Marker.DELETE
-        return mesh, marker
-    V = np.asarray(cloth.vertices, dtype=np.float64)
-    F = np.asarray(cloth.faces, dtype=np.int64)
-    mesh.vertices = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in V]
-    mesh.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)]) for a, b, c in F]
-    fixed = np.asarray(cloth.fixed, dtype=bool)
-    mesh.vertex_state = [ClothMesh.VERTEX_FIXED if f else ClothMesh.VERTEX_FREE for f in fixed]
-    marker.action = Marker.ADD
-    marker.pose.orientation.w = 1.0
-    marker.scale.x = marker.scale.y = marker.scale.z = 1.0
-    marker.color.r, marker.color.g, marker.color.b, marker.color.a = 0.8, 0.2, 0.3, 0.8
-    marker.points = [mesh.vertices[i] for i in F.reshape(-1)]
+        V, F, fixed = np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0, bool)
+    else:
+        V = np.asarray(cloth.vertices, dtype=np.float64)
+        F = np.asarray(cloth.faces, dtype=np.int64)
+        fixed = np.asarray(cloth.fixed, dtype=bool)
+    mesh = cdr.cloth_mesh_cdr(stamp_ns, frame_id, code, V, F, fixed, direction, force)
+    marker = cdr.triangle_marker_cdr(stamp_ns, frame_id, V, F)
     return mesh, marker
 
 
@@ -404,7 +392,7 @@ class TrackerNode(Node):
         header.frame_id = self.rig.frame_id
         self.pub_joints.publish(joint_state_msg(result.theta, header))
         self.pub_root.publish(pose_msg(result.M_root, header))
-        mesh, marker = cloth_msgs(result, self.subject.garment.type, header)
+        mesh, marker = cloth_cdr(result, self.subject.garment.type, stamp, header.frame_id)
         self.pub_mesh.publish(mesh)
         self.pub_marker.publish(marker)
         if self.publish_priors:
