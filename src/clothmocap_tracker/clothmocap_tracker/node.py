@@ -159,6 +159,10 @@ class TrackerNode(Node):
         self.declare_parameter('wind_samples', defaults.wind_samples, d(
             description='Wind directions sampled per pass (0: no wind search)',
             integer_range=[IntegerRange(from_value=0, to_value=64, step=1)]))
+        self.declare_parameter('tilt_weight', defaults.tilt_weight, d(
+            description='Prior on the change of pelvis tilt between frames (0: off); for rigs '
+            'where the torso is poorly visible, e.g. 3e-3',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('publish_priors', True, d(
             description='Publish camK/shape_prior for the next frame'))
         self.declare_parameter('initial_root_pose', [0.0], d(
@@ -205,6 +209,7 @@ class TrackerNode(Node):
                                iterations=self.get_parameter('iterations').value,
                                use_cloth=self.get_parameter('use_cloth').value,
                                wind_samples=self.get_parameter('wind_samples').value,
+                               tilt_weight=self.get_parameter('tilt_weight').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)

@@ -294,17 +294,20 @@ def floor_terms(X, segment, M_root, theta, twists, center, floor_z=0.0, weight=1
     return H, g, k
 
 
-def upright_terms(M_root, weight):
-    """Return normal-equation terms of a soft prior keeping the root's z axis vertical.
+def upright_terms(M_root, weight, up=(0.0, 0.0, 1.0)):
+    """Return normal-equation terms of a soft prior keeping the root's z axis along ``up``.
 
     The root's up axis ``u = R e_z`` moves with the rotational step ``omega`` (world frame) as
-    ``u + omega x u``; the residual ``e_z - u`` is weighted by ``weight``.
+    ``u + omega x u``; the residual ``up - u`` is weighted by ``weight``.
 
     Parameters
     ----------
     M_root : (4, 4) float
     weight : float
         m^2/rad^2, like the joint priors of :class:`SolveParams`.
+    up : (3,) float
+        Target direction of the root's z axis (unit): the world's vertical, or the predicted
+        pose's axis (a prior on the change of pelvis tilt only).
 
     Returns
     -------
@@ -316,7 +319,7 @@ def upright_terms(M_root, weight):
     H = np.zeros((N_PARAMS, N_PARAMS))
     g = np.zeros(N_PARAMS)
     H[:3, :3] = weight * J.T @ J
-    g[:3] = weight * J.T @ (np.array([0.0, 0.0, 1.0]) - u)
+    g[:3] = weight * J.T @ (np.asarray(up, dtype=np.float64) - u)
     return H, g
 
 

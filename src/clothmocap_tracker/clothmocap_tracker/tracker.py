@@ -91,6 +91,13 @@ class TrackerParams:
         Among the recovery hypotheses, place the root afresh over the visual hull.
     floor_weight : float
         Weight of the floor constraint on foot points below z = 0, relative to one camera.
+    tilt_weight : float
+        Weight of a soft prior on the *change* of pelvis tilt: the root's z axis is pulled
+        toward the last frame's (m^2/rad^2, like ``upright_weight``; 0 = off).  It damps the
+        drift of the pelvis-tilt / hip-flexion null space when the torso is poorly segmented
+        (``shorts_knee_pulling``: knee RMS 9.13 -> 3.79 deg at 3e-3), but it lags real tilt
+        changes (``skirt_walking`` 3.50 -> 4.39, ``skirt_knee_bending`` hip 1.89 -> 2.23), so
+        it is off by default.
     upright_weight : float
         Weight of a soft prior keeping the pelvis upright (its z axis along the world's),
         m^2/rad^2 like ``solve.prior_weight``.  Pelvis tilt shows only in the torso and the
@@ -152,6 +159,7 @@ class TrackerParams:
     recover_from_hull: bool = True
     floor_weight: float = 0.5
     upright_weight: float = 0.0
+    tilt_weight: float = 0.0
     cloth_weight: float = 0.25
     cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 1e-3
@@ -279,6 +287,7 @@ class Tracker:
         self.cloth = None
         self.wind = None
         self.initial = None
+        self._tilt_target = None
         if initial is not None:
             M, th = initial
             self.initial = (np.asarray(M, dtype=np.float64).copy(),
@@ -395,6 +404,10 @@ class Tracker:
                 g += gf
             if p.upright_weight > 0:
                 Hu, gu = posemod.upright_terms(M, p.upright_weight)
+                H += Hu
+                g += gu
+            if p.tilt_weight > 0 and self._tilt_target is not None:
+                Hu, gu = posemod.upright_terms(M, p.tilt_weight, self._tilt_target)
                 H += Hu
                 g += gu
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
@@ -541,6 +554,7 @@ class Tracker:
         t0 = time.perf_counter()
         p = self.params
         timings = {}
+        self._tilt_target = None
         masks, bad = self._validate(silhouettes)
         reasons = list(bad)
         index = self.frame_index
@@ -589,6 +603,7 @@ class Tracker:
         else:
             M, th = self._prediction()
             theta_prior = th.copy()
+            self._tilt_target = self.history[-1][0][:3, 2].copy()
             if cloth is not None:
                 cloth = self._carry(cloth, self._transforms(*self.history[-1]),
                                     self._transforms(M, th))

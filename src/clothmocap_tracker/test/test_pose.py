@@ -240,3 +240,18 @@ def test_upright_prior_turns_a_tilted_root_back_and_leaves_heading_free():
     heading = np.arctan2(M[1, 0], M[0, 0])
     assert abs(heading - 1.0) < 0.05
     assert np.allclose(M[:3, 3], center)
+
+
+def test_tilt_prior_turns_the_root_toward_a_given_up_axis():
+    # The same prior toward a tilted target (the last frame's axis): the root's z axis ends
+    # there, not at the vertical.
+    up = Rotation.from_rotvec([0.15, -0.1, 0.0]).as_matrix()[:, 2]
+    M = np.eye(4)
+    M[:3, 3] = [0.1, 0.2, 0.9]
+    center = M[:3, 3].copy()
+    for _ in range(6):
+        H, g = P.upright_terms(M, 1e-3, up)
+        H[np.diag_indices(P.N_PARAMS)] += 1e-12
+        dx = np.linalg.lstsq(H, g, rcond=None)[0]
+        M, _ = P.apply_step(M, np.zeros(kin.N_JOINTS), dx, center)
+    assert np.allclose(M[:3, 2], up, atol=1e-9)
