@@ -50,11 +50,14 @@ def main():
                     help='prior weight of the later rounds (against the current estimate)')
     ap.add_argument('--seg-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override LevelSetParams fields (all rounds)')
+    ap.add_argument('--refine-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override LevelSetParams fields of the later rounds only')
     ap.add_argument('--tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields')
     args = ap.parse_args()
     try:
         seg_set = parse_overrides(args.seg_set)
+        refine_set = dict(seg_set, **parse_overrides(args.refine_set))
         tracker_set = parse_overrides(args.tracker_set)
     except ValueError as err:
         ap.error(str(err))
@@ -66,7 +69,7 @@ def main():
     pipeline = Pipeline(
         seq, seg_params=dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1),
         tracker_params=TrackerParams(**tracker_set), refine_rounds=args.rounds - 1,
-        refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**seg_set))
+        refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**refine_set))
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     errors, ious = [], []
     t0 = time.perf_counter()

@@ -48,7 +48,7 @@ STAGES = (
     ('pose: normal_equations', pose, 'normal_equations'),
     ('pose: floor_terms', pose, 'floor_terms'),
     ('pose: solve_step', pose, 'solve_step'),
-    ('model posing (_model)', tracker.Tracker, '_model'),
+    ('model posing', tracker.Tracker, 'posed_model'),
     ('cloth carry', draping.KinematicGarment, 'carry'),
     ('drape', draping.KinematicGarment, 'drape'),
     ('wind: apply_wind', windmod, 'apply_wind'),

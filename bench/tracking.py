@@ -41,7 +41,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 for pkg in ('clothmocap_core', 'clothmocap_segmentation', 'clothmocap_tracker',
-            'clothmocap_studio'):
+            'clothmocap_studio', 'clothmocap_bringup'):
     path = os.path.join(ROOT, 'src', pkg)
     if os.path.isdir(path) and path not in sys.path:
         sys.path.append(path)
@@ -229,6 +229,7 @@ def run_bag_sequence(seq_dir, args, out):
     pelvis = np.asarray(subject.joints['pelvis'])
     name = os.path.basename(os.path.normpath(seq_dir))
     names = rig.names
+    overrides = args.overrides
     results = {}
     runs = {}
     conditions = []
@@ -238,7 +239,7 @@ def run_bag_sequence(seq_dir, args, out):
             conditions.append((src, False))
     for src, cloth in conditions:
         label = f'{src}{"" if cloth else " no-cloth"}'
-        params = TrackerParams(use_cloth=cloth)
+        params = TrackerParams(**dict(overrides, use_cloth=cloth))
         if src == 'gt':
             def source(frame, priors):
                 return gt_source(frame, priors, names)
@@ -320,7 +321,14 @@ def main(argv=None):
     ap.add_argument('--synthetic', type=int, default=0,
                     help='run N in-process synthetic sequences instead of the suite')
     ap.add_argument('--json', default='', help='write the summaries to this JSON file')
+    ap.add_argument('--set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override TrackerParams fields')
     args = ap.parse_args(argv)
+    from clothmocap_bringup.inprocess import parse_overrides
+    try:
+        args.overrides = parse_overrides(args.set)
+    except ValueError as err:
+        ap.error(str(err))
     os.makedirs(args.out, exist_ok=True)
     all_results = {}
     if args.synthetic:
@@ -332,7 +340,8 @@ def main(argv=None):
 
             def source(frame, priors, names=rig.names):
                 return gt_source(frame, priors, names)
-            est = track_sequence(it(), rig, subject, TrackerParams(), source, gt['stamps'])
+            est = track_sequence(it(), rig, subject, TrackerParams(**args.overrides), source,
+                                 gt['stamps'])
             warm = est['times'][1:]
             all_results[name] = {'gt': report(name, gt, est, do_nothing(gt, pelvis), pelvis,
                                               1.0 / float(np.mean(warm)),
