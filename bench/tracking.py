@@ -26,6 +26,7 @@ Usage::
 
     python bench/tracking.py [--bags bags] [--seq NAME ...] [--masks gt seg] [--ablation]
                              [--max-frames N] [--out DIR] [--synthetic N]
+                             [--set NAME=VALUE ...]   (TrackerParams overrides)
 """
 
 import argparse

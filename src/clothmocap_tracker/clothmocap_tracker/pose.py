@@ -306,8 +306,8 @@ def upright_terms(M_root, weight, up=(0.0, 0.0, 1.0)):
     weight : float
         m^2/rad^2, like the joint priors of :class:`SolveParams`.
     up : (3,) float
-        Target direction of the root's z axis (unit): the world's vertical, or the predicted
-        pose's axis (a prior on the change of pelvis tilt only).
+        Target direction of the root's z axis (unit): the world's vertical, or the last
+        frame's axis (a prior on the change of pelvis tilt only).
 
     Returns
     -------
