@@ -12,8 +12,11 @@ registration within a frame until steady.  This script measures that on a sequen
    and track again from the tracker's state before this frame; repeat for ``--rounds`` rounds
    in all (:class:`clothmocap_tracker.inframe.InFrameLoop`, as the tracker node does).
 
-It prints per-frame silhouette IoU and errors, then RMS of the root position (pelvis joint),
-knee and hip flexion.  ``--rounds 1 --lambda1 0.2`` is what ``clothmocap run`` does today.
+It prints per-frame (every ``--every``-th) silhouette IoU and errors (root position, knees,
+hip flexions, pelvis tilt: the angle between the estimated and true root z axes), then RMS of
+the root position (pelvis joint), knee and hip flexion.  The defaults (3 rounds, prior weights
+0.09 / 0.2) are what ``clothmocap run`` does (the tracker node's ``refine_rounds`` 2);
+``--rounds 1`` is the single pass.
 
 Usage::
 
@@ -52,6 +55,7 @@ def main():
                     help='override LevelSetParams fields (all rounds)')
     ap.add_argument('--refine-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override LevelSetParams fields of the later rounds only')
+    ap.add_argument('--every', type=int, default=5, help='print every N-th frame')
     ap.add_argument('--tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields')
     args = ap.parse_args()
@@ -83,12 +87,14 @@ def main():
         k_gt = gi[int(stamp)]
         G, th = gt['M_root'][k_gt], gt['theta'][k_gt]
         dp = np.linalg.norm((res.M_root @ pelvis - G @ pelvis)[:3]) * 1000.0
+        # Pelvis tilt error: angle between the estimated and the true root z axes.
+        tilt = np.degrees(np.arccos(np.clip(res.M_root[:3, 2] @ G[:3, 2], -1.0, 1.0)))
         e = np.degrees(res.theta - th)
         errors.append([dp, e[3], e[8], e[0], e[5]])
         ious.append(iou)
-        if k % 5 == 0:
+        if k % max(args.every, 1) == 0:
             print(f'{k:4d} IoU {iou:.3f} root {dp:6.1f} mm knee {e[3]:6.1f} {e[8]:6.1f} '
-                  f'hip flexion {e[0]:6.1f} {e[5]:6.1f} deg', flush=True)
+                  f'hip flexion {e[0]:6.1f} {e[5]:6.1f} deg tilt {tilt:5.1f} deg', flush=True)
     E = np.array(errors)
     print(f'{args.seq}: {len(E)} frames, rounds {args.rounds}, lambda {args.lambda1}/'
           f'{args.lambda2}: root RMS {np.sqrt((E[:, 0] ** 2).mean()):.1f} mm, knee RMS '
