@@ -287,7 +287,6 @@ class Tracker:
         self.cloth = None
         self.wind = None
         self.initial = None
-        self._tilt_target = None
         if initial is not None:
             M, th = initial
             self.initial = (np.asarray(M, dtype=np.float64).copy(),
@@ -406,8 +405,9 @@ class Tracker:
                 Hu, gu = posemod.upright_terms(M, p.upright_weight)
                 H += Hu
                 g += gu
-            if p.tilt_weight > 0 and self._tilt_target is not None:
-                Hu, gu = posemod.upright_terms(M, p.tilt_weight, self._tilt_target)
+            if p.tilt_weight > 0 and self.history:
+                # Toward the last tracked frame's pelvis axis (none while initializing).
+                Hu, gu = posemod.upright_terms(M, p.tilt_weight, self.history[-1][0][:3, 2])
                 H += Hu
                 g += gu
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
@@ -554,7 +554,6 @@ class Tracker:
         t0 = time.perf_counter()
         p = self.params
         timings = {}
-        self._tilt_target = None
         masks, bad = self._validate(silhouettes)
         reasons = list(bad)
         index = self.frame_index
@@ -603,7 +602,6 @@ class Tracker:
         else:
             M, th = self._prediction()
             theta_prior = th.copy()
-            self._tilt_target = self.history[-1][0][:3, 2].copy()
             if cloth is not None:
                 cloth = self._carry(cloth, self._transforms(*self.history[-1]),
                                     self._transforms(M, th))
