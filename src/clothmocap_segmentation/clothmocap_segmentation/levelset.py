@@ -889,7 +889,8 @@ class BackgroundModel:
         step : int
             Sub-sampling stride of the window.
         shadow : (h, w) bool or bool, optional
-            Where the shadow explanation applies (default: everywhere).
+            Where the shadow explanation applies (default: everywhere; False: nowhere, and
+            it is not computed).
 
         Returns
         -------
@@ -901,7 +902,7 @@ class BackgroundModel:
         diff *= diff
         var = np.float32(gain * gain) * self.var[ys, xs]
         d2 = (diff[..., 0] + diff[..., 1] + diff[..., 2]) / var
-        if self.shadow_min < 1.0:
+        if self.shadow_min < 1.0 and shadow is not False:
             # Cast shadow: I = alpha * g mu with alpha in [shadow_min, 1] is background too.
             dot = (image * mu).sum(axis=2)
             mm = (mu * mu).sum(axis=2) + np.float32(1e-3)
