@@ -36,14 +36,21 @@ class InFrameLoop:
         (1: one after the other).  The level set's compiled kernels, OpenCV and the
         rasterizer release the GIL, so on a multi-core machine the cameras run in parallel;
         the results do not depend on this number.
+    trial_passes : int or None
+        Registration -> draping passes (``TrackerParams.passes``) of each round's trial
+        registration, whose estimate only places the shape prior of the round's segmentations
+        (the wind is chosen in its last pass as usual); None: the tracker's own.  The final
+        registration of the frame always runs the tracker's ``passes``.
     """
 
-    def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2):
+    def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
+                 trial_passes=1):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
         self.workers = max(1, int(workers))
+        self.trial_passes = None if trial_passes is None else max(1, int(trial_passes))
         self.segmenters = {}
         self._pool = None
 
@@ -106,9 +113,12 @@ class InFrameLoop:
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
+        trial = None
+        if self.trial_passes is not None and self.trial_passes != tr.params.passes:
+            trial = dataclasses.replace(tr.params, passes=self.trial_passes)
         for _ in range(self.rounds):
             state = tr.state()
-            res = tr.track(masks, stamp_ns)
+            res = tr.track(masks, stamp_ns, params=trial)
             priors = self.current_priors(res)
             tr.restore(state)
             # A camera missing, rejected or faulted (empty mask) is not segmented again.

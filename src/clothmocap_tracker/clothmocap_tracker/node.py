@@ -183,6 +183,11 @@ class TrackerNode(Node):
         self.declare_parameter('refine_prior_lambda', 0.2, d(
             description='Shape prior weight of the refinement segmentations',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
+        self.declare_parameter('refine_trial_passes', 1, d(
+            description='Registration -> draping passes of the trial registration of each '
+            'refinement round (it only places the next segmentation prior; 0: as many as the '
+            'frame\'s own registration)',
+            integer_range=[IntegerRange(from_value=0, to_value=10, step=1)]))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
@@ -215,7 +220,9 @@ class TrackerNode(Node):
         self.tracker = Tracker(self.rig, self.subject, params)
         self.loop = InFrameLoop(self.tracker, self.get_parameter('refine_rounds').value,
                                 self.get_parameter('refine_prior_lambda').value,
-                                workers=self.get_parameter('refine_workers').value)
+                                workers=self.get_parameter('refine_workers').value,
+                                trial_passes=self.get_parameter('refine_trial_passes').value
+                                or None)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

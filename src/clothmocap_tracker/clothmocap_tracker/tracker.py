@@ -533,7 +533,7 @@ class Tracker:
             good[ci] = mask
         return good, bad
 
-    def track(self, silhouettes, stamp_ns=0, images=None):
+    def track(self, silhouettes, stamp_ns=0, images=None, params=None):
         """Track one frame.
 
         Parameters
@@ -545,12 +545,24 @@ class Tracker:
             Camera name -> (h, w, 3) RGB or (h, w) mono uint8 image of this frame.  Used only
             to start the track (``init_from_images``): the standing-start pose is then found
             from the images and this frame's silhouettes are not needed.
+        params : TrackerParams, optional
+            Used for this call instead of :attr:`params` (a cheaper trial registration).
 
         Returns
         -------
         FrameResult
             Always with a finite pose (the best estimate); doubt or failure in ``outcome``.
         """
+        if params is None:
+            return self._track(silhouettes, stamp_ns, images)
+        saved, self.params = self.params, params
+        try:
+            return self._track(silhouettes, stamp_ns, images)
+        finally:
+            self.params = saved
+
+    def _track(self, silhouettes, stamp_ns, images):
+        """:meth:`track` with :attr:`params`."""
         t0 = time.perf_counter()
         p = self.params
         timings = {}

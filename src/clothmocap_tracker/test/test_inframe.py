@@ -70,3 +70,30 @@ def test_refinement_threads_do_not_change_the_estimates():
     for (Ma, tha), (Mb, thb) in zip(serial, threaded):
         np.testing.assert_array_equal(Ma, Mb)
         np.testing.assert_array_equal(tha, thb)
+
+
+def test_trial_registrations_use_trial_passes():
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M, th = ss.walk(3)
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False, passes=2))
+    tr.reset(initial=(M[0], th[0]))
+    params = tr.params
+    seen = []
+    track = tr.track
+
+    def recording(*args, **kwargs):
+        res = track(*args, **kwargs)
+        seen.append(tr.params.passes if kwargs.get('params') is None else
+                    kwargs['params'].passes)
+        return res
+    tr.track = recording
+    loop = InFrameLoop(tr, rounds=2, workers=1, trial_passes=1)
+    rng = np.random.default_rng(5)
+    for k in range(3):
+        truth = ss.render(rig, subject, M[k], th[k])
+        loop.track(truth, k * 40_000_000, images=_images(rig, truth, rng))
+    # The first frame starts the track (a plain pass); then per frame two trial registrations
+    # with one pass and the frame's own with the tracker's two.
+    assert seen == [2] + [1, 1, 2] * 2
+    assert tr.params is params
