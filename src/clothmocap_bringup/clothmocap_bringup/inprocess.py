@@ -139,10 +139,13 @@ class Pipeline:
         The other parameters of the refinement segmentations (None: the defaults).
     refine_workers : int
         The tracker node's ``refine_workers``: threads of the refinement rounds.
+    refine_trial_passes : int or None
+        The tracker node's ``refine_trial_passes`` (None: as the frame's own registration).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
-                 refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2):
+                 refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
+                 refine_trial_passes=None):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -153,7 +156,8 @@ class Pipeline:
                            for c in self.rig.cameras}
         self.tracker = Tracker(self.rig, seq.subject, tracker_params or TrackerParams())
         self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
-                                seg_params=refine_seg_params, workers=refine_workers)
+                                seg_params=refine_seg_params, workers=refine_workers,
+                                trial_passes=refine_trial_passes)
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

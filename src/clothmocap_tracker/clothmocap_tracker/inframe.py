@@ -40,11 +40,13 @@ class InFrameLoop:
         Registration -> draping passes (``TrackerParams.passes``) of each round's trial
         registration, whose estimate only places the shape prior of the round's segmentations
         (the wind is chosen in its last pass as usual); None: the tracker's own.  The final
-        registration of the frame always runs the tracker's ``passes``.
+        registration of the frame always runs the tracker's ``passes``.  1 makes the tracker
+        10-22 % faster with the suite's accuracy unchanged but recovers more slowly after a
+        corrupted image (``tests/test_faults.py``), so it is not the default.
     """
 
     def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
-                 trial_passes=1):
+                 trial_passes=None):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
