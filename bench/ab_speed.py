@@ -7,8 +7,7 @@ frame by frame on the same images, so the drift of this machine's speed between 
 same configuration has measured 382 and 512 ms per frame in two runs) hits both alike.
 Configuration A is the defaults plus ``--a-*`` overrides, B the defaults plus ``--b-*``;
 without options B has one-pass trial registrations (``refine_trial_passes`` 1, not the
-default).
-Printed: median and mean segmentation and tracker time per frame of each (the first
+default).  Printed: median and mean segmentation and tracker time per frame of each (the first
 ``--warmup`` frames, start-up and initialization, not counted), B relative to A, and the
 largest difference of the estimates (0 when B should give the same answer).
 
