@@ -41,7 +41,7 @@ class InFrameLoop:
         registration, whose estimate only places the shape prior of the round's segmentations
         (the wind is chosen in its last pass as usual); None: the tracker's own.  The final
         registration of the frame always runs the tracker's ``passes``.  1 makes the tracker
-        10-22 % faster with the suite's accuracy unchanged but recovers more slowly after a
+        6-22 % faster with the suite's accuracy unchanged but recovers more slowly after a
         corrupted image (``tests/test_faults.py``), so it is not the default.
     """
 
