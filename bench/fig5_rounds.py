@@ -18,19 +18,29 @@ the root position (pelvis joint), knee and hip flexion.  The defaults (3 rounds,
 0.09 / 0.2) are what ``clothmocap run`` does (the tracker node's ``refine_rounds`` 2);
 ``--rounds 1`` is the single pass.
 
+``--oracle`` locates the errors that matter: the ground-truth masks are used inside the loop,
+in every round, to edit the segmentation's output before the tracker sees it: ``fp`` deletes
+its false positives farther than 2 px from the truth, ``fp-lower`` / ``fp-feet`` only those
+in the lower half / bottom 15 % of the person's height (and below), ``fn`` fills its false
+negatives deeper than 2 px inside the truth.  A diagnosis, never a result.
+
 Usage::
 
     python bench/fig5_rounds.py bags/skirt_walking --frames 120 --rounds 3 --lambda1 0.09
+    python bench/fig5_rounds.py bags/skirt_knee_pulling --frames 160 --oracle fp-lower
 """
 
 import argparse
 import dataclasses
 import time
 
+import cv2
 import numpy as np
 
 from clothmocap_bringup.inprocess import Pipeline, parse_overrides
+import clothmocap_core.sequence as seqio
 from clothmocap_core.sequence import load_sequence, read_ground_truth
+from clothmocap_segmentation import levelset
 from clothmocap_segmentation.levelset import LevelSetParams
 from clothmocap_tracker.tracker import TrackerParams
 
@@ -38,6 +48,50 @@ from clothmocap_tracker.tracker import TrackerParams
 def _iou(mask, truth):
     a = mask > 0
     return (a & truth).sum() / max((a | truth).sum(), 1)
+
+
+ORACLES = ('fp', 'fp-lower', 'fp-feet', 'fn')
+
+
+def oracle_edit(mask, truth, kind):
+    """Return ``mask`` (uint8, 255 inside) edited with the ground truth ``truth`` (bool)."""
+    g = truth.astype(np.uint8)
+    kernel = np.ones((5, 5), np.uint8)
+    m = mask > 0
+    if kind == 'fn':
+        m |= cv2.erode(g, kernel) > 0
+    else:
+        fp = m & (cv2.dilate(g, kernel) == 0)
+        rows = np.flatnonzero(truth.any(axis=1))
+        if kind != 'fp' and rows.size:
+            frac = 0.5 if kind == 'fp-lower' else 0.15
+            fp[:int(rows[-1] - frac * (rows[-1] - rows[0]))] = False
+        m &= ~fp
+    return np.where(m, np.uint8(255), np.uint8(0))
+
+
+def install_oracle(pipeline, kind):
+    """Edit every segmentation of ``pipeline`` (both rounds) with the frame's ground truth."""
+    frame = {}
+    iter_frames = seqio.iter_frames
+
+    def frames(*args, **kwargs):     # Pipeline.frames reads through this
+        for stamp, msgs in iter_frames(*args, **kwargs):
+            frame.clear()
+            frame.update(msgs)
+            yield stamp, msgs
+    seqio.iter_frames = frames
+    segment = levelset.Segmenter.segment
+
+    def edited(seg, image, prior_mask=None):
+        mask = segment(seg, image, prior_mask)
+        for segs in (pipeline.segmenters, pipeline.loop.segmenters):
+            name = next((n for n, s in segs.items() if s is seg), None)
+            truth = frame.get((name, 'ground_truth/mask'))
+            if name is not None and truth is not None and mask.any():
+                return oracle_edit(mask, truth > 0, kind)
+        return mask
+    levelset.Segmenter.segment = edited
 
 
 def main():
@@ -56,6 +110,8 @@ def main():
     ap.add_argument('--refine-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override LevelSetParams fields of the later rounds only')
     ap.add_argument('--every', type=int, default=5, help='print every N-th frame')
+    ap.add_argument('--oracle', choices=ORACLES,
+                    help='edit the silhouettes with the ground truth (a diagnosis, see above)')
     ap.add_argument('--tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields')
     args = ap.parse_args()
@@ -74,6 +130,8 @@ def main():
         seq, seg_params=dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1),
         tracker_params=TrackerParams(**tracker_set), refine_rounds=args.rounds - 1,
         refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**refine_set))
+    if args.oracle:
+        install_oracle(pipeline, args.oracle)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     errors, ious = [], []
     t0 = time.perf_counter()
@@ -96,7 +154,8 @@ def main():
             print(f'{k:4d} IoU {iou:.3f} root {dp:6.1f} mm knee {e[3]:6.1f} {e[8]:6.1f} '
                   f'hip flexion {e[0]:6.1f} {e[5]:6.1f} deg tilt {tilt:5.1f} deg', flush=True)
     E = np.array(errors)
-    print(f'{args.seq}: {len(E)} frames, rounds {args.rounds}, lambda {args.lambda1}/'
+    oracle = f', oracle {args.oracle}' if args.oracle else ''
+    print(f'{args.seq}: {len(E)} frames{oracle}, rounds {args.rounds}, lambda {args.lambda1}/'
           f'{args.lambda2}: root RMS {np.sqrt((E[:, 0] ** 2).mean()):.1f} mm, knee RMS '
           f'{np.sqrt((E[:, 1:3] ** 2).mean()):.2f} deg, hip flexion RMS '
           f'{np.sqrt((E[:, 3:5] ** 2).mean()):.2f} deg, mean IoU {np.mean(ious):.3f}, '
