@@ -256,3 +256,64 @@ def test_replay_filter_offset_clock_and_record_after_sigint(tmp_path, ros_enviro
     clocks = [m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in b['/clock']]
     assert len(clocks) >= 10
     assert min(clocks) >= stamps[4] and max(clocks) <= stamps[-1] + 50_000_000
+
+
+def test_a_late_recorder_subscription_still_gets_the_first_silhouette():
+    """The race behind a CI failure: the player starts when the graph lists the recorder's
+    silhouette subscription, but the segmentation node's publisher may match it only after
+    the first silhouette; transient-local durability on both sides delivers it anyway."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+    from clothmocap_bringup.rosutil import publisher_qos, subscription_qos
+    from clothmocap_segmentation import synthetic as syn
+    from clothmocap_segmentation.node import mask_to_image, SegmentationNode
+    from std_msgs.msg import Header
+
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=free_domain_id())
+    executor = SingleThreadedExecutor(context=context)
+    nodes = []
+
+    def spin_until(done, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not done():
+            executor.spin_once(timeout_sec=0.05)
+        return done()
+
+    try:
+        frames, _, _ = syn.sequence(n_frames=1, width=160, height=120, seed=1)
+        seg = SegmentationNode(context=context, namespace='cam0')
+        probe = rclpy.create_node('probe', context=context)
+        nodes += [seg, probe]
+        for n in nodes:
+            executor.add_node(n)
+        pub = probe.create_publisher(Image, '/cam0/image_raw', qos_profile_sensor_data)
+        assert spin_until(lambda: pub.get_subscription_count() > 0)
+        img = mask_to_image(np.zeros((1, 1), np.uint8), Header())
+        img.header.stamp.sec, img.header.frame_id = 7, 'cam0_optical_frame'
+        img.height, img.width, img.encoding, img.step = 120, 160, 'rgb8', 480
+        img.data = frames[0].tobytes()
+        pub.publish(img)
+        assert spin_until(lambda: seg.published == 1)   # no silhouette subscriber yet
+        rec = rclpy.create_node('recorder', context=context)
+        nodes.append(rec)
+        executor.add_node(rec)
+        assert spin_until(lambda: rec.count_publishers('/cam0/silhouette') > 0)
+        qos = subscription_qos(rec, '/cam0/silhouette', depth=10)
+        assert qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        assert subscription_qos(rec, '/cam0/image_raw').durability == DurabilityPolicy.VOLATILE
+        assert subscription_qos(rec, '/cam0/silhouette', latched=False).durability \
+            == DurabilityPolicy.VOLATILE
+        assert publisher_qos().durability == DurabilityPolicy.VOLATILE
+        got = []
+        rec.create_subscription(Image, '/cam0/silhouette', got.append, qos)
+        assert spin_until(lambda: got), 'the silhouette published before the match was lost'
+        assert got[0].header.stamp.sec == 7 and len(got) == 1
+    finally:
+        executor.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -108,9 +108,14 @@ def init_ros(args=None):
     return stop
 
 
-def subscription_qos(node, topic, depth=100, reliable=None):
+def subscription_qos(node, topic, depth=100, reliable=None, latched=True):
     """
     Return a QoS profile compatible with every current publisher of ``topic``.
+
+    Durability is transient local when every publisher is (the segmentation nodes'
+    silhouettes): the subscription then also receives what was published before the
+    publisher had matched it (the first frames of a run; see ``rclpy`` graph discovery,
+    which may report a subscription before the publisher's side has matched it).
 
     Parameters
     ----------
@@ -122,16 +127,22 @@ def subscription_qos(node, topic, depth=100, reliable=None):
         Force reliable / best effort; None decides from the publishers: reliable unless one
         of them is best effort (a reliable subscription does not match a best-effort
         publisher).
+    latched : bool
+        False: volatile whatever the publishers (a rate measurement must not count the
+        history a transient-local publisher hands a new subscription at once).
     """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    infos = node.get_publishers_info_by_topic(topic)
     if reliable is None:
-        infos = node.get_publishers_info_by_topic(topic)
         reliable = all(i.qos_profile.reliability != ReliabilityPolicy.BEST_EFFORT
                        for i in infos)
+    # A transient-local subscription does not match a volatile publisher.
+    latched = latched and bool(infos) and all(
+        i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE)
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
 def publisher_qos(depth=10):

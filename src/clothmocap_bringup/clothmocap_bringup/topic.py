@@ -200,7 +200,8 @@ def cmd_hz(args, out=sys.stdout):
             return 1
         meter = RateMeter(args.window)
         node.create_subscription(cls, args.topic, lambda raw: meter.tick(time.monotonic()),
-                                 subscription_qos(node, args.topic, depth=100), raw=True)
+                                 subscription_qos(node, args.topic, depth=100, latched=False),
+                                 raw=True)
         t_end = time.monotonic() + args.duration if args.duration else None
         next_print = time.monotonic() + 1.0
         printed = 0

@@ -20,7 +20,7 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 
@@ -205,8 +205,11 @@ class SegmentationNode(Node):
         self.last_error = ''
         self.published = 0
 
+        # Transient local: a recorder whose subscription this publisher matched only after
+        # the first silhouettes (discovery is not atomic) still receives them.
         self._pub = self.create_publisher(
-            Image, 'silhouette', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+            Image, 'silhouette', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.create_subscription(
             Image, 'shape_prior', self._on_prior, qos_profile_sensor_data,
