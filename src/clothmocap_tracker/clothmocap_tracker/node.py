@@ -33,7 +33,7 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -236,16 +236,20 @@ class TrackerNode(Node):
         self.publish_priors = bool(self.get_parameter('publish_priors').value)
 
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        # Outputs are transient local (as the silhouettes): a recorder whose subscription a
+        # publisher matched only after the first frames still receives them.
+        out_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         qo = QoSOverridingOptions.with_default_policies
-        self.pub_joints = self.create_publisher(JointState, 'joint_states', qos,
+        self.pub_joints = self.create_publisher(JointState, 'joint_states', out_qos,
                                                 qos_overriding_options=qo())
-        self.pub_root = self.create_publisher(PoseStamped, 'root_pose', qos,
+        self.pub_root = self.create_publisher(PoseStamped, 'root_pose', out_qos,
                                               qos_overriding_options=qo())
-        self.pub_mesh = self.create_publisher(ClothMesh, 'cloth_mesh', qos,
+        self.pub_mesh = self.create_publisher(ClothMesh, 'cloth_mesh', out_qos,
                                               qos_overriding_options=qo())
-        self.pub_marker = self.create_publisher(Marker, 'cloth_marker', qos,
+        self.pub_marker = self.create_publisher(Marker, 'cloth_marker', out_qos,
                                                 qos_overriding_options=qo())
-        self.pub_status = self.create_publisher(TrackingStatus, 'tracking_status', qos,
+        self.pub_status = self.create_publisher(TrackingStatus, 'tracking_status', out_qos,
                                                 qos_overriding_options=qo())
         self.pub_prior = {}
         self.pending = {}          # stamp_ns -> {'t': first arrival, 'masks': {}, 'errors': []}
