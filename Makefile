@@ -33,7 +33,8 @@ demo: setup
 	@$(ENV) $(DEMO)
 
 bags: setup
-	@$(ENV) clothmocap studio suite $(BAGS_DIR)/ && clothmocap studio suite $(BAGS_DIR)/untuned/
+	@$(ENV) clothmocap studio suite $(BAGS_DIR)/ && clothmocap studio suite $(BAGS_DIR)/untuned/ && \
+	clothmocap studio suite $(BAGS_DIR)/real/
 
 bench: setup
 	@shopt -s nullglob; benches=(bench/*.py); \

@@ -45,6 +45,10 @@ class Manifest:
         self.doc = doc
         self.name = str(doc.get('name', os.path.splitext(os.path.basename(where))[0]))
         self.motion = MotionSpec(doc.get('motion', 'walking'), where)
+        if self.motion.file and not os.path.isabs(self.motion.file) and os.path.isfile(where):
+            # A relative motion file is relative to the manifest (bags/real/*.yaml).
+            self.motion.file = os.path.join(os.path.dirname(os.path.abspath(where)),
+                                            self.motion.file)
         g = doc.get('garment', 'skirt')
         g = {'type': g} if isinstance(g, str) or g is None else g
         if not isinstance(g, dict) or g.get('type', 'none') not in ('skirt', 'shorts', 'none'):

@@ -10,7 +10,8 @@ from clothmocap_core.errors import ContractError
 from clothmocap_studio import body, motions
 
 J = {n: i for i, n in enumerate(kin.JOINT_NAMES)}
-MOT = '/work/shared/data/motions/opencap_walking1_videoAndMocap.mot'
+MOTIONS = os.path.join(os.path.dirname(__file__), '..', '..', '..', 'bags', 'real', 'motions')
+MOT = os.path.join(MOTIONS, 'opencap_walking1_videoAndMocap.mot')
 
 
 @pytest.fixture(scope='module')
@@ -79,9 +80,24 @@ def test_standing_start_must_be_ten_frames():
         motions.MotionSpec({'type': 'dancing'}, 'm.yaml')
 
 
-@pytest.mark.skipif(not os.path.isfile(MOT), reason='shared motion data not available')
 def test_mot_file_drives_a_motion(subj):
     th, M = motions.generate_motion({'type': 'mot', 'file': MOT}, 50, 25, subj, seed=1)
     assert np.all(th[:15] == 0)
     knee = np.degrees(th[15:, J['left_knee_flexion']])
     assert knee.max() > 15 and knee.min() > -10  # flexion positive after the sign mapping
+
+
+def test_manifest_motion_file_is_relative_to_the_manifest(tmp_path, monkeypatch):
+    import shutil
+    from clothmocap_studio.sequence import Manifest
+    (tmp_path / 'motions').mkdir()
+    shutil.copy(MOT, tmp_path / 'motions' / 'walk.mot')
+    (tmp_path / 'elsewhere').mkdir()
+    monkeypatch.chdir(tmp_path / 'elsewhere')
+    doc = {'motion': {'type': 'mot', 'file': 'motions/walk.mot'}, 'frames': 40}
+    path = tmp_path / 'seq.yaml'
+    path.write_text('{}')
+    man = Manifest(doc, where=str(path))
+    assert man.motion.file == str(tmp_path / 'motions' / 'walk.mot')
+    with pytest.raises(ContractError, match='motions/walk.mot'):
+        Manifest(doc, where='not-a-file')    # no manifest directory: as given (CWD)
