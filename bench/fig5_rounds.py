@@ -21,8 +21,9 @@ the root position (pelvis joint), knee and hip flexion.  The defaults (3 rounds,
 ``--oracle`` locates the errors that matter: the ground-truth masks are used inside the loop,
 in every round, to edit the segmentation's output before the tracker sees it: ``fp`` deletes
 its false positives farther than 2 px from the truth, ``fp-lower`` / ``fp-feet`` only those
-in the lower half / bottom 15 % of the person's height (and below), ``fn`` fills its false
-negatives deeper than 2 px inside the truth.  A diagnosis, never a result.
+in the lower half / bottom 15 % of the person's height (and below), ``fp-mid`` those between
+the two (lower half, above the feet), ``fn`` fills its false negatives deeper than 2 px inside
+the truth.  A diagnosis, never a result.
 
 Usage::
 
@@ -50,7 +51,7 @@ def _iou(mask, truth):
     return (a & truth).sum() / max((a | truth).sum(), 1)
 
 
-ORACLES = ('fp', 'fp-lower', 'fp-feet', 'fn')
+ORACLES = ('fp', 'fp-lower', 'fp-mid', 'fp-feet', 'fn')
 
 
 def oracle_edit(mask, truth, kind):
@@ -64,8 +65,10 @@ def oracle_edit(mask, truth, kind):
         fp = m & (cv2.dilate(g, kernel) == 0)
         rows = np.flatnonzero(truth.any(axis=1))
         if kind != 'fp' and rows.size:
-            frac = 0.5 if kind == 'fp-lower' else 0.15
+            frac = 0.5 if kind in ('fp-lower', 'fp-mid') else 0.15
             fp[:int(rows[-1] - frac * (rows[-1] - rows[0]))] = False
+            if kind == 'fp-mid':
+                fp[int(rows[-1] - 0.15 * (rows[-1] - rows[0])):] = False
         m &= ~fp
     return np.where(m, np.uint8(255), np.uint8(0))
 
