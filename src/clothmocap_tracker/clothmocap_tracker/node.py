@@ -163,6 +163,10 @@ class TrackerNode(Node):
             description='Prior on the change of pelvis tilt between frames (0: off); for rigs '
             'where the torso is poorly visible, e.g. 3e-3',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('hip_rotation_neutral', defaults.hip_rotation_neutral, d(
+            description='Prior pulling hip rotation toward 0 (0: off); it resolves the '
+            'trade-off of both hip rotations against the pelvis heading',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('publish_priors', True, d(
             description='Publish camK/shape_prior for the next frame'))
         self.declare_parameter('initial_root_pose', [0.0], d(
@@ -215,6 +219,8 @@ class TrackerNode(Node):
                                use_cloth=self.get_parameter('use_cloth').value,
                                wind_samples=self.get_parameter('wind_samples').value,
                                tilt_weight=self.get_parameter('tilt_weight').value,
+                               hip_rotation_neutral=self.get_parameter(
+                                   'hip_rotation_neutral').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)

@@ -110,10 +110,17 @@ class TrackerParams:
         image distance ``d`` (full-resolution px): where the kinematic garment does not match
         the real one its contour does not pull the body.
     hip_rotation_neutral : float
-        Weight of the prior pulling hip rotation toward 0 (poorly observed under a garment).
+        Weight of the prior pulling hip rotation toward 0 (m^2/rad^2, like
+        ``solve.prior_weight``).  Turning both thighs the same way about the vertical while
+        the pelvis turns back leaves the legs where they are: only the torso's outline tells
+        the pelvis heading from the two hip rotations.  Without the prior while the knees
+        were bent (the old fade, ``hip_rotation_knee_deg`` 8) the heading drifted by up to
+        27 deg on a real run (``bags/real/real_shorts_running``: hip RMS 9.99 deg, 3.76 with
+        the constant 3e-4).  1e-3 holds it tighter (skirt_walking hip 3.85 deg) but biases
+        real rotations (the leg crossings' 20 deg: shorts_leg_crossing hip 4.69 deg).
     hip_rotation_knee_deg : float
-        Knee flexion scale over which that prior fades (a bent knee shows the rotation);
-        0 keeps it constant.
+        If > 0, the prior fades with knee flexion as ``exp(-(knee / this)^2)`` (a bent knee
+        swings the shank sideways with one hip's rotation); 0 keeps it constant.
     camera_sigma_px : float
         Scale of the per-camera Cauchy weight on the median correspondence distance, px
         (0 disables it).
@@ -162,8 +169,8 @@ class TrackerParams:
     tilt_weight: float = 0.0
     cloth_weight: float = 0.25
     cloth_sigma_px: float = 1.5
-    hip_rotation_neutral: float = 1e-3
-    hip_rotation_knee_deg: float = 8.0
+    hip_rotation_neutral: float = 3e-4
+    hip_rotation_knee_deg: float = 0.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
     init_max_box_fill: float = 0.8
@@ -428,9 +435,8 @@ class Tracker:
     def _with_neutral(self, solve, th):
         """Return ``solve`` with the hip-rotation prior toward 0 for the current knees.
 
-        A straight leg's rotation about its own axis shows only at the foot, so its prior is
-        ``hip_rotation_neutral``; a bent knee swings the shank sideways with the rotation and
-        the prior fades as ``exp(-(knee / hip_rotation_knee_deg)^2)``.
+        Weight ``hip_rotation_neutral``, faded as ``exp(-(knee / hip_rotation_knee_deg)^2)``
+        if that scale is > 0 (see :class:`TrackerParams`).
         """
         p = self.params
         if p.hip_rotation_neutral <= 0:
