@@ -141,11 +141,13 @@ class Pipeline:
         The tracker node's ``refine_workers``: threads of the refinement rounds.
     refine_trial_passes : int or None
         The tracker node's ``refine_trial_passes`` (None: as the frame's own registration).
+    refine_steady_deg, refine_steady_mm : float
+        The tracker node's parameters of the same names (0 deg: every round).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
                  refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
-                 refine_trial_passes=None):
+                 refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -157,7 +159,8 @@ class Pipeline:
         self.tracker = Tracker(self.rig, seq.subject, tracker_params or TrackerParams())
         self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
                                 seg_params=refine_seg_params, workers=refine_workers,
-                                trial_passes=refine_trial_passes)
+                                trial_passes=refine_trial_passes,
+                                steady_deg=refine_steady_deg, steady_mm=refine_steady_mm)
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

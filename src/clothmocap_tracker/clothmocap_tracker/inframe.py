@@ -15,6 +15,8 @@ Pure module (no rclpy); the tracker node and the benchmarks share it.
 import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+
 from .projection import project_model
 
 
@@ -43,16 +45,27 @@ class InFrameLoop:
         registration of the frame always runs the tracker's ``passes``.  1 makes the tracker
         6-22 % faster with the suite's accuracy unchanged but recovers more slowly after a
         corrupted image (``tests/test_faults.py``), so it is not the default.
+    steady_deg, steady_mm : float
+        "Until steady" (Fig. 5): when a round's registration moves no joint angle and no
+        axis of the root by more than ``steady_deg`` and the root by at most ``steady_mm``
+        from the previous round's, its silhouettes already agree with the model, and that
+        registration is the frame's result (the remaining rounds are skipped).  Only with
+        full trial registrations (``trial_passes`` None or the tracker's own); 0 = always
+        every round.
     """
 
     def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
-                 trial_passes=None):
+                 trial_passes=None, steady_deg=0.0, steady_mm=10.0):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
         self.workers = max(1, int(workers))
         self.trial_passes = None if trial_passes is None else max(1, int(trial_passes))
+        self.steady_deg = float(steady_deg)
+        self.steady_mm = float(steady_mm)
+        #: Rounds registered for each frame so far (the last one included), for diagnostics.
+        self.rounds_done = []
         self.segmenters = {}
         self._pool = None
 
@@ -118,9 +131,15 @@ class InFrameLoop:
         trial = None
         if self.trial_passes is not None and self.trial_passes != tr.params.passes:
             trial = dataclasses.replace(tr.params, passes=self.trial_passes)
-        for _ in range(self.rounds):
+        prev = None
+        for r in range(self.rounds):
             state = tr.state()
             res = tr.track(masks, stamp_ns, params=trial)
+            if trial is None and prev is not None and self._steady(prev, res):
+                self.rounds_done.append(r + 1)
+                res.refined = masks
+                return res          # the tracker keeps this registration's state
+            prev = res
             priors = self.current_priors(res)
             tr.restore(state)
             # A camera missing, rejected or faulted (empty mask) is not segmented again.
@@ -130,5 +149,18 @@ class InFrameLoop:
             for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
                 masks[cam.name] = mask
         res = tr.track(masks, stamp_ns)
+        self.rounds_done.append(self.rounds + 1)
         res.refined = masks
         return res
+
+    def _steady(self, a, b):
+        """Whether registrations ``a`` and ``b`` (FrameResult) agree within the thresholds."""
+        if self.steady_deg <= 0:
+            return False
+        lim = np.radians(self.steady_deg)
+        if np.max(np.abs(np.asarray(b.theta) - np.asarray(a.theta))) > lim:
+            return False
+        Ra, Rb = np.asarray(a.M_root)[:3, :3], np.asarray(b.M_root)[:3, :3]
+        cos = np.clip(0.5 * (np.trace(Ra.T @ Rb) - 1.0), -1.0, 1.0)
+        shift = np.linalg.norm(np.asarray(b.M_root)[:3, 3] - np.asarray(a.M_root)[:3, 3])
+        return bool(np.arccos(cos) <= lim and shift <= 1e-3 * self.steady_mm)

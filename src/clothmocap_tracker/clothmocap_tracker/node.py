@@ -192,6 +192,14 @@ class TrackerNode(Node):
             'refinement round (it only places the next segmentation prior; 0: as many as the '
             'frame\'s own registration)',
             integer_range=[IntegerRange(from_value=0, to_value=10, step=1)]))
+        self.declare_parameter('refine_steady_deg', 0.0, d(
+            description='Stop the refinement rounds of a frame once a round moves no joint '
+            'and no root axis by more than this (deg) and the root by at most '
+            'refine_steady_mm (Fig. 5 "until steady"; 0: always every round)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=45.0)]))
+        self.declare_parameter('refine_steady_mm', 10.0, d(
+            description='Root translation threshold of refine_steady_deg (mm)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
@@ -228,7 +236,9 @@ class TrackerNode(Node):
                                 self.get_parameter('refine_prior_lambda').value,
                                 workers=self.get_parameter('refine_workers').value,
                                 trial_passes=self.get_parameter('refine_trial_passes').value
-                                or None)
+                                or None,
+                                steady_deg=self.get_parameter('refine_steady_deg').value,
+                                steady_mm=self.get_parameter('refine_steady_mm').value)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

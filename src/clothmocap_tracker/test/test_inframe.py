@@ -97,3 +97,27 @@ def test_trial_registrations_use_trial_passes():
     # with one pass and the frame's own with the tracker's two.
     assert seen == [2] + [1, 1, 2] * 2
     assert tr.params is params
+
+
+def test_rounds_stop_once_steady():
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M, th = ss.walk(4)
+
+    def run(steady_deg, lag):
+        tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+        tr.reset(initial=(M[0], th[0]))
+        loop = InFrameLoop(tr, rounds=2, workers=1, steady_deg=steady_deg, steady_mm=20.0)
+        rng = np.random.default_rng(7)
+        for k in range(4):
+            truth = ss.render(rig, subject, M[k], th[k])
+            res = loop.track(_lagging(truth, 0 if k == 0 else lag), k * 40_000_000,
+                             images=_images(rig, truth, rng))
+            assert tr.frame_index == k + 1 and np.isfinite(res.theta).all()
+        return loop.rounds_done
+    # Silhouettes that already agree with the model: the second round's registration does
+    # not move it, and it is the frame's result (2 registrations instead of 3).
+    assert run(5.0, 0) == [2, 2, 2]
+    # Off, or a lag the rounds still correct: every round.
+    assert run(0.0, 0) == [3, 3, 3]
+    assert run(1e-6, 7) == [3, 3, 3]
