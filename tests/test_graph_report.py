@@ -139,3 +139,17 @@ def test_report_without_ground_truth(tmp_path, run_dirs):
                                                                        'metrics.json'))
     assert len(result['overlays']) == 4
     assert 'No ground truth' in open(result['summary']).read()
+
+
+def test_root_position_error_is_measured_at_the_given_point():
+    from clothmocap_bringup.report import joint_errors
+    c, s_ = np.cos(0.1), np.sin(0.1)
+    G = np.eye(4)
+    M = np.eye(4)
+    M[:3, :3] = [[c, -s_, 0], [s_, c, 0], [0, 0, 1]]     # 0.1 rad about z, no translation
+    est = {'stamps': np.array([5]), 'theta': np.zeros((1, 2)), 'M_root': {5: M}}
+    gt = {'stamps': np.array([5]), 'theta': np.zeros((1, 2)), 'M_root': G[None]}
+    pelvis = np.array([0.3, 0.0, 0.9])
+    assert joint_errors(est, gt)['root_pos_err'][0] == pytest.approx(0.0)
+    assert joint_errors(est, gt, point=pelvis)['root_pos_err'][0] == pytest.approx(
+        2 * 0.3 * np.sin(0.05))

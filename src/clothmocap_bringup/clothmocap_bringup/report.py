@@ -83,9 +83,19 @@ def rotation_angle_deg(Ra, Rb):
     return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def joint_errors(est, gt):
+def joint_errors(est, gt, point=None):
     """
     Match estimates and ground truth by stamp and compute the errors.
+
+    Parameters
+    ----------
+    est, gt : dict
+        ``stamps``, ``theta`` (F, N) and ``M_root`` (estimates: stamp -> (4, 4); ground
+        truth: (F, 4, 4)).
+    point : (3,) array_like or None
+        Where the root position error is measured, in root coordinates: the subject's pelvis
+        joint (as the tracking benchmark and the issue measure it), or None for the root
+        frame's origin.
 
     Returns
     -------
@@ -114,7 +124,8 @@ def joint_errors(est, gt):
             pos.append(np.nan)
             rot.append(np.nan)
         else:
-            pos.append(np.linalg.norm(M[:3, 3] - G[:3, 3]))
+            p = np.zeros(3) if point is None else np.asarray(point, float)
+            pos.append(np.linalg.norm((M[:3, :3] - G[:3, :3]) @ p + M[:3, 3] - G[:3, 3]))
             rot.append(float(rotation_angle_deg(M[:3, :3], G[:3, :3])))
     return {'stamps': stamps, 'theta_est': th_e, 'theta_gt': th_g,
             'err_deg': np.degrees(th_e - th_g), 'root_pos_err': np.array(pos),
@@ -173,7 +184,7 @@ def compute_metrics(seq_dir, out_dir, sequence, est):
     from clothmocap_core.sequence import read_ground_truth
     seq_bag = os.path.join(seq_dir, 'bag')
     gt = read_ground_truth(seq_bag)
-    errs = joint_errors(est, gt)
+    errs = joint_errors(est, gt, point=sequence.subject.joints['pelvis'])
     joints = {}
     for k, name in enumerate(JOINT_NAMES):
         s = _stats(errs['err_deg'][:, k]) if len(errs['err_deg']) else None
