@@ -258,7 +258,7 @@ def test_replay_filter_offset_clock_and_record_after_sigint(tmp_path, ros_enviro
     assert min(clocks) >= stamps[4] and max(clocks) <= stamps[-1] + 50_000_000
 
 
-def test_a_late_recorder_subscription_still_gets_the_first_silhouette():
+def test_a_late_recorder_subscription_still_gets_the_first_silhouette(monkeypatch):
     """The race behind a CI failure: the player starts when the graph lists the recorder's
     silhouette subscription, but the segmentation node's publisher may match it only after
     the first silhouette; transient-local durability on both sides delivers it anyway."""
@@ -271,7 +271,7 @@ def test_a_late_recorder_subscription_still_gets_the_first_silhouette():
     from clothmocap_segmentation.node import mask_to_image, SegmentationNode
     from std_msgs.msg import Header
 
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=free_domain_id())
     executor = SingleThreadedExecutor(context=context)
