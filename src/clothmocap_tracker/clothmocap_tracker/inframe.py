@@ -12,10 +12,13 @@ prior and registers again from the state the tracker had before the frame.
 Pure module (no rclpy); the tracker node and the benchmarks share it.
 """
 
+import collections
 import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from clothmocap_core import kinematics as kin
 
 from .projection import project_model
 
@@ -64,8 +67,9 @@ class InFrameLoop:
         self.trial_passes = None if trial_passes is None else max(1, int(trial_passes))
         self.steady_deg = float(steady_deg)
         self.steady_mm = float(steady_mm)
-        #: Rounds registered for each frame so far (the last one included), for diagnostics.
-        self.rounds_done = []
+        #: Rounds registered for each of the last 1000 frames (the last one included), for
+        #: diagnostics (bounded: a live tracker runs for days).
+        self.rounds_done = collections.deque(maxlen=1000)
         self.segmenters = {}
         self._pool = None
 
@@ -160,7 +164,7 @@ class InFrameLoop:
         lim = np.radians(self.steady_deg)
         if np.max(np.abs(np.asarray(b.theta) - np.asarray(a.theta))) > lim:
             return False
-        Ra, Rb = np.asarray(a.M_root)[:3, :3], np.asarray(b.M_root)[:3, :3]
-        cos = np.clip(0.5 * (np.trace(Ra.T @ Rb) - 1.0), -1.0, 1.0)
-        shift = np.linalg.norm(np.asarray(b.M_root)[:3, 3] - np.asarray(a.M_root)[:3, 3])
-        return bool(np.arccos(cos) <= lim and shift <= 1e-3 * self.steady_mm)
+        Ma, Mb = np.asarray(a.M_root), np.asarray(b.M_root)
+        turn = np.linalg.norm(kin.log_rotation(Ma[:3, :3].T @ Mb[:3, :3]))
+        shift = np.linalg.norm(Mb[:3, 3] - Ma[:3, 3])
+        return bool(turn <= lim and shift <= 1e-3 * self.steady_mm)

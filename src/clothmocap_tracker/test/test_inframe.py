@@ -114,7 +114,7 @@ def test_rounds_stop_once_steady():
             res = loop.track(_lagging(truth, 0 if k == 0 else lag), k * 40_000_000,
                              images=_images(rig, truth, rng))
             assert tr.frame_index == k + 1 and np.isfinite(res.theta).all()
-        return loop.rounds_done
+        return list(loop.rounds_done)
     # Silhouettes that already agree with the model: the second round's registration does
     # not move it, and it is the frame's result (2 registrations instead of 3).
     assert run(5.0, 0) == [2, 2, 2]
