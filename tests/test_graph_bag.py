@@ -268,8 +268,7 @@ def test_a_late_recorder_subscription_still_gets_the_first_silhouette(monkeypatc
     from sensor_msgs.msg import Image
     from clothmocap_bringup.rosutil import publisher_qos, subscription_qos
     from clothmocap_segmentation import synthetic as syn
-    from clothmocap_segmentation.node import mask_to_image, SegmentationNode
-    from std_msgs.msg import Header
+    from clothmocap_segmentation.node import SegmentationNode
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     context = rclpy.Context()
@@ -292,7 +291,7 @@ def test_a_late_recorder_subscription_still_gets_the_first_silhouette(monkeypatc
             executor.add_node(n)
         pub = probe.create_publisher(Image, '/cam0/image_raw', qos_profile_sensor_data)
         assert spin_until(lambda: pub.get_subscription_count() > 0)
-        img = mask_to_image(np.zeros((1, 1), np.uint8), Header())
+        img = Image()
         img.header.stamp.sec, img.header.frame_id = 7, 'cam0_optical_frame'
         img.height, img.width, img.encoding, img.step = 120, 160, 'rgb8', 480
         img.data = frames[0].tobytes()

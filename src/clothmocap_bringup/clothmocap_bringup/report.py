@@ -116,6 +116,7 @@ def joint_errors(est, gt, point=None):
     th_e = est['theta'][rows]
     th_g = gt['theta'][gt_rows]
     stamps = gt['stamps'][gt_rows]
+    p = np.zeros(3) if point is None else np.asarray(point, float)
     pos, rot = [], []
     for t, j in zip(stamps, gt_rows):
         M = est['M_root'].get(int(t))
@@ -124,7 +125,6 @@ def joint_errors(est, gt, point=None):
             pos.append(np.nan)
             rot.append(np.nan)
         else:
-            p = np.zeros(3) if point is None else np.asarray(point, float)
             pos.append(np.linalg.norm((M[:3, :3] - G[:3, :3]) @ p + M[:3, 3] - G[:3, 3]))
             rot.append(float(rotation_angle_deg(M[:3, :3], G[:3, :3])))
     return {'stamps': stamps, 'theta_est': th_e, 'theta_gt': th_g,
