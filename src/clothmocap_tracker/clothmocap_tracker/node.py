@@ -167,6 +167,10 @@ class TrackerNode(Node):
             description='Prior pulling hip rotation toward 0 (0: off); it resolves the '
             'trade-off of both hip rotations against the pelvis heading',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
+            description='Robust weight scale of the feet correspondences, px (0: off); '
+            'lowers the pull of contact shadows and floor-coloured shoes',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
         self.declare_parameter('publish_priors', True, d(
             description='Publish camK/shape_prior for the next frame'))
         self.declare_parameter('initial_root_pose', [0.0], d(
@@ -229,6 +233,7 @@ class TrackerNode(Node):
                                tilt_weight=self.get_parameter('tilt_weight').value,
                                hip_rotation_neutral=self.get_parameter(
                                    'hip_rotation_neutral').value,
+                               foot_sigma_px=self.get_parameter('foot_sigma_px').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)

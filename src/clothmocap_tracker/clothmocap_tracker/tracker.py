@@ -121,6 +121,14 @@ class TrackerParams:
     hip_rotation_knee_deg : float
         If > 0, the prior fades with knee flexion as ``exp(-(knee / this)^2)`` (a bent knee
         swings the shank sideways with one hip's rotation); 0 keeps it constant.
+    foot_sigma_px : float
+        If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
+        distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
+        feet larger than the person's (a blob behind the planted heel) and a shoe the
+        colour of the floor makes them smaller; at full weight such a foot contour bends the
+        knee (the MakeHuman walk's stance knee came out straight by 5-10 deg).  At 6 the
+        suite's knee RMS: MakeHuman 8.28 -> 6.49 deg, shorts_knee_pulling 8.81 -> 4.10; below
+        it the feet no longer hold a standing pose (README, "The feet").
     camera_sigma_px : float
         Scale of the per-camera Cauchy weight on the median correspondence distance, px
         (0 disables it).
@@ -171,6 +179,7 @@ class TrackerParams:
     cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 3e-4
     hip_rotation_knee_deg: float = 0.0
+    foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
     init_max_box_fill: float = 0.8
@@ -388,6 +397,13 @@ class Tracker:
                         wc = wc / (1.0 + d * d)
                     part.weight = np.where(part.segment >= posemod.CLOTH,
                                            part.weight * wc, part.weight)
+                if len(part) and p.foot_sigma_px > 0:
+                    # A foot's image contour is the least reliable one (a contact shadow
+                    # widens it, a shoe the colour of the floor narrows it): a foot pair
+                    # counts fully only where model and image agree.
+                    feet = (part.segment == kin.LEFT_FOOT) | (part.segment == kin.RIGHT_FOOT)
+                    d = part.pixel_distance / (p.scale * p.foot_sigma_px)
+                    part.weight = np.where(feet, part.weight / (1.0 + d * d), part.weight)
                 if len(part) and p.camera_sigma_px > 0:
                     # A camera that disagrees with the model everywhere (bad segmentation)
                     # counts less: Cauchy weight of its median pair distance.

@@ -180,6 +180,44 @@ def test_skirt_is_tracked_through_the_cloth(scene):
     assert err[True] < 6.0 and err[True] < err[False]
 
 
+def _floor_discs(centres, radius, n=24):
+    """Flat discs on the floor (z = 2 mm) around ``centres`` (k, 2): a contact shadow mesh."""
+    ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    V, F = [], []
+    for k, (x, y) in enumerate(centres):
+        V.append(np.c_[np.r_[x, x + radius * np.cos(ang)], np.r_[y, y + radius * np.sin(ang)],
+                       np.full(n + 1, 0.002)])
+        o = k * (n + 1)
+        F.append([(o, o + 1 + i, o + 1 + (i + 1) % n) for i in range(n)])
+    return np.vstack(V), np.vstack(F)
+
+
+def test_foot_weight_resists_a_contact_shadow(scene):
+    """A shadow blob around the feet in every view bends the legs less with foot_sigma_px."""
+    s, rig = scene
+    M = ss.root_pose(0.1, -0.1, 0.5)
+    th = np.zeros(kin.N_JOINTS)
+    th[0], th[3], th[5], th[8] = 0.35, 0.5, 0.1, 0.2
+    V = s.pose(M, th)
+    feet = [V[s.segment == seg][:, :2].mean(axis=0) for seg in (kin.LEFT_FOOT, kin.RIGHT_FOOT)]
+    views = {'clean': ss.render(rig, s, M, th),
+             'shadow': ss.render(rig, s, M, th, extra=_floor_discs(feet, 0.2))}
+    grown = [(views['shadow'][c] > 0).sum() - (views['clean'][c] > 0).sum() for c in rig.names]
+    assert min(grown) > 200
+    err = {}
+    for name, sil in views.items():
+        for sigma in (0.0, 6.0):
+            tr = Tracker(rig, s, TrackerParams(scale=1.0, foot_sigma_px=sigma))
+            tr.reset(initial=(M, th))
+            for i in range(4):
+                res = tr.track(sil, 1000 * i)
+            e = np.degrees(res.theta - th)[[0, 1, 2, 3, 5, 6, 7, 8]]   # hips and knees
+            err[name, sigma] = np.sqrt(np.mean(e ** 2))
+    assert err['clean', 6.0] < 0.5 and err['clean', 0.0] < 0.5
+    assert err['shadow', 0.0] > 2.0            # the shadow does pull the legs
+    assert err['shadow', 6.0] < 0.85 * err['shadow', 0.0]
+
+
 def test_lost_track_is_recovered_and_reported(scene):
     """A track thrown off (wrong place, heading turned) is re-initialized, not kept."""
     from clothmocap_tracker.tracker import OUTCOME_REINITIALIZED
