@@ -118,13 +118,19 @@ def test_tracker_killed_resumes_from_last_recorded_pose(walking, tmp_path):
 
     theta = np.array([[dict(zip(m.name, m.position))[n] for n in kin.JOINT_NAMES]
                       for _, m in msgs['/joint_states']])
-    root = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                     for _, m in msgs['/root_pose']])
+    # The root position as issue 5 measures it: at the pelvis joint, M_root * joints.pelvis.
+    pelvis = np.asarray(seq.subject.joints['pelvis'])
+    root = np.array([kin.matrix_from_quaternion(
+        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+         m.pose.orientation.w)) @ pelvis
+        + (m.pose.position.x, m.pose.position.y, m.pose.position.z)
+        for _, m in msgs['/root_pose']])
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(root))
     gt = read_ground_truth(seq.bag_dir)
     assert [int(t) for t in gt['stamps']] == stamps
     knees = [kin.JOINT_NAMES.index(n) for n in ('left_knee_flexion', 'right_knee_flexion')]
     k0, k1 = resumed, resumed + 1
+    true_root = gt['M_root'][:, :3, :3] @ pelvis + gt['M_root'][:, :3, 3]
     # Mid-stride: a standing start would put both knees near 0.
     assert np.degrees(gt['theta'][k1, knees]).max() > 15.0
     step_gt = np.degrees(np.abs(gt['theta'][k1, knees] - gt['theta'][k0, knees]))
@@ -134,8 +140,13 @@ def test_tracker_killed_resumes_from_last_recorded_pose(walking, tmp_path):
     print(f'resumed from frame {k0}: knee step {step.round(1)} deg (ground truth '
           f'{step_gt.round(1)}), knee error before / after the restart {err0.round(1)} / '
           f'{err.round(1)} deg, ground-truth knees {np.degrees(gt["theta"][k1, knees]).round(1)}'
-          f' deg, root step '
-          f'{1000 * np.linalg.norm(root[k1] - root[k0]):.1f} mm')
+          f' deg, root step at the pelvis '
+          f'{1000 * np.linalg.norm(root[k1] - root[k0]):.1f} mm (ground truth '
+          f'{1000 * np.linalg.norm(true_root[k1] - true_root[k0]):.1f})')
     assert np.all(step <= step_gt + 10.0)
     assert np.all(err <= 10.0)
-    assert np.linalg.norm(root[k1] - root[k0]) < 0.08        # m; walking ~ 0.05 m / frame
+    # No jump: the pelvis moves about as far as the subject walked (26-30 mm per frame here;
+    # a restart from the standing start would jump by the 0.18 m walked since).  Measured at
+    # the root frame's origin (on the floor) a 3 deg turn of the root alone moves it 50 mm.
+    assert (np.linalg.norm(root[k1] - root[k0])
+            < np.linalg.norm(true_root[k1] - true_root[k0]) + 0.04)
