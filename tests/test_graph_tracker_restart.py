@@ -64,6 +64,7 @@ def _tracker_pid(run_pid):
 def test_tracker_killed_resumes_from_last_recorded_pose(walking, tmp_path):
     from clothmocap_core import kinematics as kin
     from clothmocap_core.sequence import load_sequence, read_ground_truth
+    from clothmocap_bringup.report import read_estimates
     seq = load_sequence(walking, check_images=False)
     stamps = [int(t) for t in seq.bag.stamps]
     out = str(tmp_path / 'out')
@@ -116,15 +117,12 @@ def test_tracker_killed_resumes_from_last_recorded_pose(walking, tmp_path):
     assert [s.frame_index for s in statuses] == list(range(FRAMES))
     assert sum(s.outcome == 2 for s in statuses[1:]) == 1     # only the restart
 
-    theta = np.array([[dict(zip(m.name, m.position))[n] for n in kin.JOINT_NAMES]
-                      for _, m in msgs['/joint_states']])
+    est = read_estimates(os.path.join(out, 'bag'))
+    theta = est['theta']
     # The root position as issue 5 measures it: at the pelvis joint, M_root * joints.pelvis.
     pelvis = np.asarray(seq.subject.joints['pelvis'])
-    root = np.array([kin.matrix_from_quaternion(
-        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-         m.pose.orientation.w)) @ pelvis
-        + (m.pose.position.x, m.pose.position.y, m.pose.position.z)
-        for _, m in msgs['/root_pose']])
+    root = np.array([est['M_root'][t][:3, :3] @ pelvis + est['M_root'][t][:3, 3]
+                     for t in stamps])
     assert np.all(np.isfinite(theta)) and np.all(np.isfinite(root))
     gt = read_ground_truth(seq.bag_dir)
     assert [int(t) for t in gt['stamps']] == stamps
