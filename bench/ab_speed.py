@@ -35,7 +35,7 @@ def _pipeline(seq, args, side):
     tracker_set = parse_overrides(getattr(args, f'{side}_tracker_set'))
     passes = getattr(args, f'{side}_trial_passes')
     return Pipeline(
-        seq, seg_params=LevelSetParams(**seg_set),
+        seq, seg_params=LevelSetParams(**seg_set), refine_seg_params=LevelSetParams(**seg_set),
         tracker_params=TrackerParams(**tracker_set),
         refine_trial_passes=passes if passes > 0 else None,
         refine_workers=getattr(args, f'{side}_workers'))

@@ -18,8 +18,11 @@ evidence from pixels confidently outside the own result and the prior. ``--plate
 instead seeds it from a temporal median of N frames sampled over the whole sequence (a
 background plate; it looks at future frames, for comparison only). The worst IoU excludes
 faulted frames and the 3 frames after each. Time is the wall time of ``Segmenter.segment``
-for one camera in this process; the first (cold) frame is reported separately from the
-median and 95th percentile of the warm-started frames. The ``prior`` column is the IoU of
+for one camera in this process plus its state update (``deferred_update``: the update runs on
+a worker thread after the mask is returned; here it is waited for and counted, so the time is
+the whole cost of a frame); the first (cold) frame is reported separately from the median and
+95th percentile of the warm-started frames, and ``call`` is the median of the call alone (the
+latency of a silhouette). The ``prior`` column is the IoU of
 the prior itself against the ground truth.
 
 Usage::
@@ -143,7 +146,8 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
         if plate.get(c):
             segs[c].learn_background(plate[c])
     gt_index = {int(t): i for i, t in enumerate(gt['stamps'])} if gt is not None else {}
-    res = {c: {'iou': [], 'frame': [], 'ms': [], 'prior_iou': []} for c in cameras}
+    res = {c: {'iou': [], 'frame': [], 'ms': [], 'call_ms': [], 'prior_iou': []}
+           for c in cameras}
     topics = ('image_raw', 'ground_truth/mask')
     for f, (stamp, frame) in enumerate(seqio.iter_frames(seq.bag_dir, rig, topics=topics)):
         if max_frames and f >= max_frames:
@@ -170,7 +174,10 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
             except ValueError as err:
                 print(f'  {c} frame {f}: rejected: {err}')
                 continue
-            res[c]['ms'].append(1e3 * (time.perf_counter() - t0))
+            call = time.perf_counter() - t0
+            segs[c].wait()
+            res[c]['call_ms'].append(1e3 * call)
+            res[c]['ms'].append(1e3 * call + segs[c].last_update_ms)
             if truth is not None:
                 res[c]['iou'].append(iou(mask, truth))
                 res[c]['frame'].append(f)
@@ -190,6 +197,8 @@ def run_condition(seq, cameras, condition, plate, gt, faults, params, max_frames
         r['first_ms'] = float(ms[0]) if ms.size else float('nan')
         r['median_ms'] = float(np.median(ms[1:])) if ms.size > 1 else float('nan')
         r['p95_ms'] = float(np.percentile(ms[1:], 95)) if ms.size > 1 else float('nan')
+        r['call_ms'] = (float(np.median(r['call_ms'][1:])) if len(r['call_ms']) > 1
+                        else float('nan'))
     return res
 
 
@@ -233,7 +242,7 @@ def main(argv=None):
           f'background plate ({args.plate_frames} frames) for: '
           f'{" ".join(args.plate_for) or "none"}, others online')
     print(f'{"sequence":24s} {"cond":8s} {"cam":6s} {"mean":>6s} {"worst":>6s} {"@frame":>6s} '
-          f'{"first":>7s} {"median":>7s} {"p95":>7s} {"prior":>6s}  verdict')
+          f'{"first":>7s} {"median":>7s} {"p95":>7s} {"call":>7s} {"prior":>6s}  verdict')
     results = {}
     all_ok = True
     for name in names:
@@ -261,11 +270,12 @@ def main(argv=None):
                 all_ok &= ok
                 print(f'{name:24s} {cond:8s} {c:6s} {r["mean"]:6.3f} {r["worst"]:6.3f} '
                       f'{r["worst_frame"]:6d} {r["first_ms"]:6.1f}ms {r["median_ms"]:5.1f}ms '
-                      f'{r["p95_ms"]:5.1f}ms {r["prior_mean"]:6.3f}  {"ok" if ok else "MISS"}',
+                      f'{r["p95_ms"]:5.1f}ms {r["call_ms"]:5.1f}ms {r["prior_mean"]:6.3f}  '
+                      f'{"ok" if ok else "MISS"}',
                       flush=True)
                 results.setdefault(name, {}).setdefault(cond, {})[c] = {
                     k: r[k] for k in ('mean', 'worst', 'worst_frame', 'first_ms', 'median_ms',
-                                      'p95_ms', 'prior_mean')}
+                                      'p95_ms', 'call_ms', 'prior_mean')}
     if args.json:
         with open(args.json, 'w') as f:
             json.dump({'prior_source': prior_name, 'results': results}, f, indent=1)

@@ -29,6 +29,7 @@ re-initialisation and only a narrow band around the contour (and the prior's con
 The module is pure numpy/OpenCV/scipy and has no ROS dependency.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
 import math
 import time
@@ -149,6 +150,11 @@ class LevelSetParams:
         Colour tolerance (rms levels) for an observation to join a background mode.
     background_memory : float
         Frames over which a background colour mode that stopped showing fades (0 = never).
+    deferred_update : bool
+        Update the warm-start state and the background model from a frame on a worker thread
+        after :meth:`Segmenter.segment` has returned its mask (about 40 % of the call); the
+        next call waits for it, so the results are the same as without.  The caller's next
+        work (publishing the silhouette, the tracker's registration) overlaps with it.
     """
 
     scale: float = 1.0
@@ -188,6 +194,7 @@ class LevelSetParams:
     outside_frames: float = 2.0
     match_sigma: float = 12.0
     background_memory: float = 0.0
+    deferred_update: bool = True
 
     _RANGES = {
         'scale': (0.1, 1.0), 'iterations': (0, 1000), 'first_iterations': (0, 5000),
@@ -1000,10 +1007,24 @@ class Segmenter:
         #: True if the last frame was judged faulted (state not updated from it).
         self.last_faulted = False
         self._faulted_run = 0
+        #: Time of the last state update (:meth:`_update_state`) in milliseconds.
+        self.last_update_ms = 0.0
+        self._pending = None
+        self._executor = None
         self.reset()
+
+    def wait(self):
+        """Wait until the state update of the last frame is done (see ``deferred_update``).
+
+        Raises whatever the update raised.
+        """
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
 
     def reset(self):
         """Forget the warm-start state (``Phi`` and histograms); keep the background model."""
+        self.wait()
         self.phi = None
         self.hist_fg = None
         self.hist_bg = None
@@ -1011,6 +1032,7 @@ class Segmenter:
 
     def reset_background(self):
         """Forget the background model."""
+        self.wait()
         self.background = self._new_background()
 
     def _new_background(self):
@@ -1037,6 +1059,7 @@ class Segmenter:
         work = [self._to_work(validate_image(f, self.width, self.height)) for f in frames]
         if not work:
             raise ValueError('learn_background: no frames')
+        self.wait()
         self.background.learn(np.stack(work))
 
     # -- segmentation ----------------------------------------------------------------------
@@ -1161,6 +1184,7 @@ class Segmenter:
         rgb = validate_image(image, self.width, self.height)
         prior = None if prior_mask is None else validate_mask(prior_mask, self.width,
                                                               self.height)
+        self.wait()
         w, h = self.work_size
         work = self._to_work(rgb)
         work_f = work.astype(np.float32)
@@ -1253,6 +1277,43 @@ class Segmenter:
             # contour did there is the prior's shape, not evidence.  No silhouette.
             mask[:] = 0
 
+        self.last_faulted = faulted
+        update = (phi_out, work_f, phi0, gain, faulted, hist_fg, hist_bg, p)
+        if p.deferred_update:
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(1, thread_name_prefix='levelset-update')
+            self._pending = self._executor.submit(self._update_state, *update)
+        else:
+            self._update_state(*update)
+        t_end = time.perf_counter()
+        self.last_timing = {'prepare': 1e3 * (t_prep - t_start),
+                            'evolve': 1e3 * (t_evolve - t_prep),
+                            'finish': 1e3 * (t_end - t_evolve),
+                            'total': 1e3 * (t_end - t_start)}
+        return mask
+
+    def _update_state(self, phi_out, work_f, phi0, gain, faulted, hist_fg, hist_bg, p):
+        """Learn from a segmented frame: the warm-start state and the background model.
+
+        Parameters
+        ----------
+        phi_out : (h, w) float32
+            The frame's level set at working resolution.
+        work_f : (h, w, 3) float32
+            The frame at working resolution.
+        phi0 : (h, w) float32 or None
+            The clipped signed distance of the shape prior.
+        gain : float
+        faulted : bool
+            The frame did not show the known scene: nothing is learnt from it.
+        hist_fg, hist_bg : (bins**3,) float32
+        p : LevelSetParams
+            The parameters the frame was segmented with.
+        """
+        t0 = time.perf_counter()
+        h, w = phi_out.shape
+        reach = p.prior_reach * p.band
+        bg = self.background
         inside = phi_out > 0
         area = np.count_nonzero(inside) / float(w * h)
         lost = not (p.min_area <= area <= p.max_area)
@@ -1276,16 +1337,10 @@ class Segmenter:
                 if (p.background_rate > 0 and (bg.any_known or p.background_online)
                         and (self.frames % every == 0 or not bg.any_known)):
                     bg.update(work_f, outside, min(1.0, p.background_rate * every), gain)
-        self.last_faulted = faulted
         self._faulted_run = self._faulted_run + 1 if faulted else 0
         if self._faulted_run > 2:
             # The person has moved on since the last good frame: start the next one afresh
             # (from the prior if there is one) instead of from a stale contour.
             self.phi = None
         self.frames += 1
-        t_end = time.perf_counter()
-        self.last_timing = {'prepare': 1e3 * (t_prep - t_start),
-                            'evolve': 1e3 * (t_evolve - t_prep),
-                            'finish': 1e3 * (t_end - t_evolve),
-                            'total': 1e3 * (t_end - t_start)}
-        return mask
+        self.last_update_ms = 1e3 * (time.perf_counter() - t0)

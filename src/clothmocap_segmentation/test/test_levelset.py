@@ -1,6 +1,7 @@
 """Tests of the level-set core on small synthetic images (no ROS)."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -187,6 +188,32 @@ def test_synthetic_walk_with_prior_and_online_background():
     assert min(ious) > 0.9
     seg.reset()
     assert seg.phi is None and seg.background.any_known
+
+
+def test_deferred_state_update_gives_the_same_masks():
+    """The update after a frame runs on a worker thread; the next frame waits for it."""
+    frames, masks, priors = syn.sequence(n_frames=14, standing=4, seed=5)
+    frames[9] = np.zeros_like(frames[9])          # a faulted frame: no update from it
+    now = ls.Segmenter(640, 480, ls.LevelSetParams(deferred_update=False))
+    later = ls.Segmenter(640, 480)
+    assert later.params.deferred_update
+    observe = later.background.observe
+
+    def slow_observe(*args):      # a slow update would be overtaken by an unsynchronised call
+        time.sleep(0.05)
+        observe(*args)
+
+    later.background.observe = slow_observe
+    for i, (f, p) in enumerate(zip(frames, priors)):
+        prior = p if i % 3 else None
+        a, b = now.segment(f, prior), later.segment(f, prior)
+        assert np.array_equal(a, b), f'frame {i}'
+        assert now.last_faulted == later.last_faulted == (i == 9)
+    later.wait()
+    assert np.array_equal(now.phi, later.phi)
+    assert np.array_equal(now.background.mode_count, later.background.mode_count)
+    assert np.array_equal(now.background.mean, later.background.mean)
+    assert later.background.known.any() and later.frames == now.frames == len(frames)
 
 
 # -- the online background model ------------------------------------------------------------
