@@ -163,6 +163,10 @@ class TrackerNode(Node):
             description='Prior on the change of pelvis tilt between frames (0: off); for rigs '
             'where the torso is poorly visible, e.g. 3e-3',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('predicted_tilt_weight', defaults.predicted_tilt_weight, d(
+            description='Prior pulling the pelvis axis toward the predicted one (0: off); '
+            'holds the pelvis-tilt / hip-flexion trade-off the silhouettes leave open',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('hip_rotation_neutral', defaults.hip_rotation_neutral, d(
             description='Prior pulling hip rotation toward 0 (0: off); it resolves the '
             'trade-off of both hip rotations against the pelvis heading',
@@ -231,6 +235,8 @@ class TrackerNode(Node):
                                use_cloth=self.get_parameter('use_cloth').value,
                                wind_samples=self.get_parameter('wind_samples').value,
                                tilt_weight=self.get_parameter('tilt_weight').value,
+                               predicted_tilt_weight=self.get_parameter(
+                                   'predicted_tilt_weight').value,
                                hip_rotation_neutral=self.get_parameter(
                                    'hip_rotation_neutral').value,
                                foot_sigma_px=self.get_parameter('foot_sigma_px').value,

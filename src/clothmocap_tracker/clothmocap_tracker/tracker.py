@@ -97,7 +97,17 @@ class TrackerParams:
         drift of the pelvis-tilt / hip-flexion null space when the torso is poorly segmented
         (``shorts_knee_pulling``: knee RMS 9.13 -> 3.79 deg at 3e-3), but it lags real tilt
         changes (``skirt_walking`` 3.50 -> 4.39, ``skirt_knee_bending`` hip 1.89 -> 2.23), so
-        it is off by default.
+        it is off by default (``predicted_tilt_weight`` follows a steady tilt better).
+    predicted_tilt_weight : float
+        Weight of a soft prior pulling the root's z axis toward the *predicted* one (the
+        damped constant-velocity prediction of this frame; m^2/rad^2, 0 = off).  The joint
+        angles are pulled toward their prediction (``solve.prior_weight``) but the root is
+        not, so where the silhouettes leave pelvis tilt open (a white top against a light
+        wall) the solve shares a lifted thigh's motion out as pelvis tilt plus both hips:
+        ``shorts_knee_pulling`` drifted to 15 deg of tilt before its first pull.  Unlike
+        ``tilt_weight`` it follows a tilt that changes steadily (the squats of knee bending).
+        At 5e-3 shorts_knee_pulling's knee / hip RMS are 4.10 / 4.81 -> 2.98 / 3.19 deg, but
+        the real squats' hip 2.98 -> 3.89 deg (README): off by default.
     upright_weight : float
         Weight of a soft prior keeping the pelvis upright (its z axis along the world's),
         m^2/rad^2 like ``solve.prior_weight``.  Pelvis tilt shows only in the torso and the
@@ -175,6 +185,7 @@ class TrackerParams:
     floor_weight: float = 0.5
     upright_weight: float = 0.0
     tilt_weight: float = 0.0
+    predicted_tilt_weight: float = 0.0
     cloth_weight: float = 0.25
     cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 3e-4
@@ -300,6 +311,7 @@ class Tracker:
         self.frame_index = 0
         self.defects = 0
         self.history = []          # [(M_root, theta)] of the last frames
+        self._predicted = None     # predicted root pose of the frame being registered
         self.cloth = None
         self.wind = None
         self.initial = None
@@ -426,6 +438,13 @@ class Tracker:
                 g += gf
             if p.upright_weight > 0:
                 Hu, gu = posemod.upright_terms(M, p.upright_weight)
+                H += Hu
+                g += gu
+            if (p.predicted_tilt_weight > 0 and self._predicted is not None
+                    and theta_prior is not None):
+                # Toward the predicted pelvis axis (not while initializing or recovering).
+                Hu, gu = posemod.upright_terms(M, p.predicted_tilt_weight,
+                                               self._predicted[:3, 2])
                 H += Hu
                 g += gu
             if p.tilt_weight > 0 and self.history:
@@ -622,6 +641,7 @@ class Tracker:
                 contours.pop(ci)
                 masks.pop(ci)
             t1 = time.perf_counter()
+            self._predicted = None
             M, th, cloth, ok = self._initialize({self.rig.cameras[ci].name: m
                                                  for ci, m in masks.items()}, contours)
             timings['init'] = time.perf_counter() - t1
@@ -636,6 +656,7 @@ class Tracker:
         else:
             M, th = self._prediction()
             theta_prior = th.copy()
+            self._predicted = M.copy()
             if cloth is not None:
                 cloth = self._carry(cloth, self._transforms(*self.history[-1]),
                                     self._transforms(M, th))

@@ -218,6 +218,40 @@ def test_foot_weight_resists_a_contact_shadow(scene):
     assert err['shadow', 6.0] < 0.85 * err['shadow', 0.0]
 
 
+def test_predicted_tilt_prior_holds_the_pelvis_while_a_thigh_lifts(scene):
+    """Where the silhouettes' torso only echoes the prediction, a lifted thigh tilts the pelvis.
+
+    The torso above the hips is drawn where the tracker predicted it (an ambiguous top that
+    the shape prior holds); legs and hips are at the truth, the left thigh and knee lifting
+    by 70 and 90 deg.  Without ``predicted_tilt_weight`` the solve shares the lift out as
+    pelvis tilt plus both hips (the right hip, truly still, bends with the tilt).
+    """
+    from clothmocap_core.raster import silhouette
+    s, rig = scene
+    rest = s.pose(np.eye(4), np.zeros(kin.N_JOINTS))
+    top = (s.segment == kin.PELVIS) & (rest[:, 2] > s.joints['left_hip'][2] + 0.03)
+    torso = top[s.faces].all(axis=1)
+    M = ss.root_pose(0.1, -0.1, 0.5)
+    lift = np.clip((np.arange(16) - 4) / 8.0, 0.0, 1.0)
+    th = np.zeros((16, kin.N_JOINTS))
+    th[:, 0], th[:, 3] = math.radians(70) * lift, math.radians(90) * lift
+    tilt, right_hip = {}, {}
+    for weight in (0.0, 5e-3):
+        tr = Tracker(rig, s, TrackerParams(scale=1.0, predicted_tilt_weight=weight))
+        tr.reset(initial=(M, th[0]))
+        tilts = []
+        for i in range(len(th)):
+            Mp, thp = tr._prediction() if tr.history else (M, th[0])
+            V = np.concatenate([s.pose(M, th[i]), s.pose(Mp, thp)])
+            F = np.concatenate([s.faces[~torso], s.faces[torso] + len(s.vertices)])
+            res = tr.track({c.name: silhouette(c, V, F) for c in rig.cameras}, 1000 * i)
+            tilts.append(math.degrees(math.acos(min(1.0, res.M_root[:3, 2] @ M[:3, 2]))))
+        tilt[weight] = max(tilts)
+        right_hip[weight] = abs(math.degrees(res.theta[5]))
+    assert tilt[0.0] > 4.0 and right_hip[0.0] > 3.0     # the drift the prior is for
+    assert tilt[5e-3] < 0.5 * tilt[0.0] and right_hip[5e-3] < 2.0
+
+
 def test_lost_track_is_recovered_and_reported(scene):
     """A track thrown off (wrong place, heading turned) is re-initialized, not kept."""
     from clothmocap_tracker.tracker import OUTCOME_REINITIALIZED
