@@ -982,7 +982,9 @@ class Segmenter:
     """Segment the person in successive frames of one static camera.
 
     Keeps the warm-start state between frames: the previous ``Phi``, the region histograms and
-    the background model.
+    the background model.  With ``params.deferred_update`` a frame's update of that state runs
+    on a worker thread after :meth:`segment` has returned; every method that reads or replaces
+    the state waits for it first (:meth:`wait`), so read the attributes after :meth:`wait`.
 
     Parameters
     ----------
