@@ -311,7 +311,6 @@ class Tracker:
         self.frame_index = 0
         self.defects = 0
         self.history = []          # [(M_root, theta)] of the last frames
-        self._predicted = None     # predicted root pose of the frame being registered
         self.cloth = None
         self.wind = None
         self.initial = None
@@ -379,8 +378,12 @@ class Tracker:
             return None
         return self.garment.carry(cloth, T_old, T_new)
 
-    def _register(self, M, th, cloth, contours, n_iter, theta_prior, record=None, solve=None):
+    def _register(self, M, th, cloth, contours, n_iter, theta_prior, record=None, solve=None,
+                  root_prior=None):
         """Iterate correspondences + linearized solve; return the new estimate.
+
+        ``theta_prior`` and ``root_prior`` (4, 4) are the frame's prediction the joint priors
+        and ``predicted_tilt_weight`` pull toward (None: no such prior).
 
         Returns
         -------
@@ -440,11 +443,9 @@ class Tracker:
                 Hu, gu = posemod.upright_terms(M, p.upright_weight)
                 H += Hu
                 g += gu
-            if (p.predicted_tilt_weight > 0 and self._predicted is not None
-                    and theta_prior is not None):
+            if p.predicted_tilt_weight > 0 and root_prior is not None:
                 # Toward the predicted pelvis axis (not while initializing or recovering).
-                Hu, gu = posemod.upright_terms(M, p.predicted_tilt_weight,
-                                               self._predicted[:3, 2])
+                Hu, gu = posemod.upright_terms(M, p.predicted_tilt_weight, root_prior[:3, 2])
                 H += Hu
                 g += gu
             if p.tilt_weight > 0 and self.history:
@@ -641,14 +642,13 @@ class Tracker:
                 contours.pop(ci)
                 masks.pop(ci)
             t1 = time.perf_counter()
-            self._predicted = None
             M, th, cloth, ok = self._initialize({self.rig.cameras[ci].name: m
                                                  for ci, m in masks.items()}, contours)
             timings['init'] = time.perf_counter() - t1
             if not ok:
                 return self._no_track(stamp_ns, index, t0, 'initialization failed: no visual '
                                       'hull from the silhouettes')
-            theta_prior = None
+            theta_prior = root_prior = None
             total_iter += p.first_iterations
             reasons.append('initialized from the standing start' if self.initial is None
                            else 'initialized from the given pose')
@@ -656,7 +656,7 @@ class Tracker:
         else:
             M, th = self._prediction()
             theta_prior = th.copy()
-            self._predicted = M.copy()
+            root_prior = M.copy()
             if cloth is not None:
                 cloth = self._carry(cloth, self._transforms(*self.history[-1]),
                                     self._transforms(M, th))
@@ -677,7 +677,8 @@ class Tracker:
             reasons.append(f'{self.rig.cameras[ci].name}: silhouette outlier, dropped')
             contours.pop(ci)
         t1 = time.perf_counter()
-        fit = self._solve_frame(M, th, cloth, contours, theta_prior, timings)
+        fit = self._solve_frame(M, th, cloth, contours, theta_prior, timings,
+                                root_prior=root_prior)
         if was_tracking:
             quality = self._quality(fit, contours)
             if quality[0] < p.lost_iou or quality[1] > p.lost_residual_px:
@@ -728,7 +729,8 @@ class Tracker:
         self.last = res
         return res
 
-    def _solve_frame(self, M, th, cloth, contours, theta_prior, timings, n_iter=None):
+    def _solve_frame(self, M, th, cloth, contours, theta_prior, timings, n_iter=None,
+                     root_prior=None):
         """Run the Fig. 5 passes (registration -> draping -> wind) from one starting pose.
 
         Returns
@@ -743,7 +745,7 @@ class Tracker:
         n_pass = p.passes if self.garment is not None else 1
         for k in range(n_pass):
             M, th, cloth, it, converged, views = self._register(
-                M, th, cloth, contours, n_iter, theta_prior)
+                M, th, cloth, contours, n_iter, theta_prior, root_prior=root_prior)
             total += it
             if self.garment is not None:
                 t2 = time.perf_counter()
@@ -752,7 +754,8 @@ class Tracker:
                 timings['drape'] = timings.get('drape', 0.0) + time.perf_counter() - t2
         if self.garment is not None:
             # Final residuals with the draped cloth (one more correspondence pass).
-            M, th, cloth, it, _, views = self._register(M, th, cloth, contours, 1, theta_prior)
+            M, th, cloth, it, _, views = self._register(M, th, cloth, contours, 1, theta_prior,
+                                                        root_prior=root_prior)
             total += it
         return M, th, cloth, total, converged, views
 
