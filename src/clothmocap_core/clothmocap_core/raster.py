@@ -4,7 +4,9 @@ OpenCV's ``fillPoly``/``drawContours`` fill overlapping polygons by the even-odd
 covered twice comes out empty), which is wrong for a self-overlapping silhouette (one leg in
 front of the other).  This module rasterizes each triangle with edge functions (top-left rule,
 pixel centres at integer coordinates) into a union mask and, optionally, a z-buffer holding the
-front-most triangle index per pixel.
+front-most triangle index per pixel.  :func:`rasterize_window` fills only a window of the
+image (the buffers are the window's size, the arithmetic is in image pixels, so the result is
+the same pixels as :func:`rasterize`'s).
 """
 
 import numpy as np
@@ -15,7 +17,8 @@ except ImportError:  # pragma: no cover
     numba = None
 
 
-def _raster_py(uv, depth, faces, width, height, zbuf, ids, mask):
+def _raster_py(uv, depth, faces, x_lo, y_lo, x_hi, y_hi, zbuf, ids, mask):
+    # Pixels x_lo <= x < x_hi, y_lo <= y < y_hi; buffers indexed [y - y_lo, x - x_lo].
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         if depth[a] <= 0 or depth[b] <= 0 or depth[c] <= 0:
@@ -30,10 +33,10 @@ def _raster_py(uv, depth, faces, width, height, zbuf, ids, mask):
             x1, y1, x2, y2 = x2, y2, x1, y1
             b, c = c, b
             area = -area
-        xmin = max(int(np.ceil(min(x0, x1, x2))), 0)
-        xmax = min(int(np.floor(max(x0, x1, x2))), width - 1)
-        ymin = max(int(np.ceil(min(y0, y1, y2))), 0)
-        ymax = min(int(np.floor(max(y0, y1, y2))), height - 1)
+        xmin = max(int(np.ceil(min(x0, x1, x2))), x_lo)
+        xmax = min(int(np.floor(max(x0, x1, x2))), x_hi - 1)
+        ymin = max(int(np.ceil(min(y0, y1, y2))), y_lo)
+        ymax = min(int(np.floor(max(y0, y1, y2))), y_hi - 1)
         if xmin > xmax or ymin > ymax:
             continue
         za, zb, zc = depth[a], depth[b], depth[c]
@@ -44,12 +47,12 @@ def _raster_py(uv, depth, faces, width, height, zbuf, ids, mask):
                 w2 = (x0 - x) * (y1 - y) - (x1 - x) * (y0 - y)
                 if w0 < 0 or w1 < 0 or w2 < 0:
                     continue
-                mask[y, x] = 255
+                mask[y - y_lo, x - x_lo] = 255
                 if zbuf is not None:
                     z = (w0 * za + w1 * zb + w2 * zc) / area
-                    if z < zbuf[y, x]:
-                        zbuf[y, x] = z
-                        ids[y, x] = f
+                    if z < zbuf[y - y_lo, x - x_lo]:
+                        zbuf[y - y_lo, x - x_lo] = z
+                        ids[y - y_lo, x - x_lo] = f
 
 
 if numba is not None:
@@ -90,14 +93,105 @@ def rasterize(uv, depth, faces, width, height, zbuffer=False):
     if zbuffer:
         zbuf = np.full((height, width), np.inf)
         ids = np.full((height, width), -1, dtype=np.int64)
-        _raster(uv, depth, faces, width, height, zbuf, ids, mask)
+        _raster(uv, depth, faces, 0, 0, width, height, zbuf, ids, mask)
         return mask, zbuf, ids
-    _raster_mask(uv, depth, faces, width, height, mask)
+    _raster_mask(uv, depth, faces, 0, 0, width, height, mask)
     return mask
 
 
-def _raster_mask_py(uv, depth, faces, width, height, mask):
-    _raster(uv, depth, faces, width, height, None, None, mask)
+def _bounds_py(uv, depth, lo, hi):
+    # Bounding box of the vertices in front of the camera with finite uv; False if none.
+    found = False
+    for i in range(uv.shape[0]):
+        u, v = uv[i, 0], uv[i, 1]
+        if not (depth[i] > 0 and np.isfinite(u) and np.isfinite(v)):
+            continue
+        if not found:
+            lo[0], lo[1], hi[0], hi[1] = u, v, u, v
+            found = True
+        else:
+            lo[0], lo[1] = min(lo[0], u), min(lo[1], v)
+            hi[0], hi[1] = max(hi[0], u), max(hi[1], v)
+    return found
+
+
+_bounds = numba.njit(cache=True, nogil=True)(_bounds_py) if numba is not None else _bounds_py
+
+
+def model_window(uv, depth, width, height, margin=1):
+    """Return the pixel window that can hold a projected mesh, or None if it is empty.
+
+    Parameters
+    ----------
+    uv : (n, 2) float
+        Pixel coordinates of the vertices.
+    depth : (n,) float
+        Camera-frame depth; vertices at ``depth <= 0`` or with non-finite ``uv`` are ignored
+        (the rasterizer skips their triangles).
+    width, height : int
+        Image size.
+    margin : int
+        Pixels added on every side (clipped to the image): with 1, every pixel of the
+        window's border that is not on the image border is empty.
+
+    Returns
+    -------
+    (x_lo, y_lo, x_hi, y_hi) : tuple of int or None
+        Pixels ``x_lo <= x < x_hi``, ``y_lo <= y < y_hi``.
+    """
+    uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2)
+    depth = np.ascontiguousarray(depth, dtype=np.float64).reshape(-1)
+    lo = np.empty(2)
+    hi = np.empty(2)
+    if not _bounds(uv, depth, lo, hi):
+        return None
+    size = np.array([width, height], dtype=np.float64)
+    if (lo > size - 1).any() or (hi < 0).any():
+        return None    # entirely beside the image
+    # Clipped before the conversion (a vertex near the camera plane projects far away).
+    lo = np.floor(np.clip(lo, -1.0, size)).astype(np.int64) - margin
+    hi = np.ceil(np.clip(hi, -1.0, size)).astype(np.int64) + 1 + margin
+    x_lo, y_lo = max(int(lo[0]), 0), max(int(lo[1]), 0)
+    x_hi, y_hi = min(int(hi[0]), int(width)), min(int(hi[1]), int(height))
+    if x_lo >= x_hi or y_lo >= y_hi:
+        return None
+    return x_lo, y_lo, x_hi, y_hi
+
+
+def rasterize_window(uv, depth, faces, window):
+    """Rasterize projected triangles with a z-buffer into a window of the image.
+
+    The same pixels as ``rasterize(..., zbuffer=True)`` inside the window (the edge functions
+    are evaluated in image coordinates); nothing outside it is stored.
+
+    Parameters
+    ----------
+    uv, depth, faces
+        As :func:`rasterize`.
+    window : (x_lo, y_lo, x_hi, y_hi) int
+        E.g. from :func:`model_window`.
+
+    Returns
+    -------
+    mask : (y_hi - y_lo, x_hi - x_lo) uint8
+    depth_buffer : (y_hi - y_lo, x_hi - x_lo) float64
+    triangle : (y_hi - y_lo, x_hi - x_lo) int64
+        As :func:`rasterize`'s, of the window's pixels.
+    """
+    x_lo, y_lo, x_hi, y_hi = (int(v) for v in window)
+    uv = np.ascontiguousarray(uv, dtype=np.float64)
+    depth = np.ascontiguousarray(depth, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    shape = (y_hi - y_lo, x_hi - x_lo)
+    mask = np.zeros(shape, dtype=np.uint8)
+    zbuf = np.full(shape, np.inf)
+    ids = np.full(shape, -1, dtype=np.int64)
+    _raster(uv, depth, faces, x_lo, y_lo, x_hi, y_hi, zbuf, ids, mask)
+    return mask, zbuf, ids
+
+
+def _raster_mask_py(uv, depth, faces, x_lo, y_lo, x_hi, y_hi, mask):
+    _raster(uv, depth, faces, x_lo, y_lo, x_hi, y_hi, None, None, mask)
 
 
 if numba is not None:

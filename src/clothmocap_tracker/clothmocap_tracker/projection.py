@@ -13,7 +13,7 @@ import cv2
 import numba
 import numpy as np
 
-from clothmocap_core.raster import rasterize
+from clothmocap_core.raster import model_window, rasterize, rasterize_window
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
@@ -165,14 +165,17 @@ def _project_points(X, R, t, K, D, scale, uv, depth):
 
 
 @numba.njit(cache=True, nogil=True)
-def _lift_contour(mask, tri, uv, depth, faces, V, vseg, xy, points, segment):
+def _lift_contour(mask, tri, x_lo, y_lo, uv, depth, faces, V, vseg, xy, points, segment):
     """Find the model contour pixels and lift them to 3D surface points.
 
+    ``mask`` and ``tri`` are a window of the image whose top-left pixel is ``(x_lo, y_lo)``
+    and outside which nothing is filled (:func:`clothmocap_core.raster.rasterize_window`).
     Contour pixels (row-major) are inside pixels with a 4-neighbour outside or on the image
     border (as :func:`contour_pixels`) that a triangle covers in the z-buffer; each gets the
     perspective-correct barycentric surface point of its front-most triangle and the segment
     of that triangle's vertex with the largest weight.  Returns the number of pixels written
-    to ``xy``, ``points``, ``segment`` (sized for the worst case by the caller).
+    to ``xy`` (image coordinates), ``points``, ``segment`` (sized for the worst case by the
+    caller).
     """
     h, w = mask.shape
     k = 0
@@ -180,6 +183,7 @@ def _lift_contour(mask, tri, uv, depth, faces, V, vseg, xy, points, segment):
         for x in range(w):
             if mask[y, x] == 0:
                 continue
+            # A neighbour outside the window is empty (or outside the image).
             if not (x == 0 or y == 0 or x == w - 1 or y == h - 1 or mask[y, x - 1] == 0
                     or mask[y, x + 1] == 0 or mask[y - 1, x] == 0 or mask[y + 1, x] == 0):
                 continue
@@ -187,7 +191,7 @@ def _lift_contour(mask, tri, uv, depth, faces, V, vseg, xy, points, segment):
             if f < 0:
                 continue
             a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-            px, py = float(x), float(y)
+            px, py = float(x + x_lo), float(y + y_lo)
             x0, y0 = uv[a, 0], uv[a, 1]
             x1, y1 = uv[b, 0], uv[b, 1]
             x2, y2 = uv[c, 0], uv[c, 1]
@@ -211,8 +215,8 @@ def _lift_contour(mask, tri, uv, depth, faces, V, vseg, xy, points, segment):
             elif b2 > b0 and b2 > b1:
                 top = c
             segment[k] = vseg[top]
-            xy[k, 0] = x
-            xy[k, 1] = y
+            xy[k, 0] = x + x_lo
+            xy[k, 1] = y + y_lo
             k += 1
     return k
 
@@ -246,14 +250,22 @@ def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_conto
         empty = np.zeros((0, 2), np.int64)
         return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
     F = np.ascontiguousarray(faces, dtype=np.int64)
-    mask, _, tri = rasterize(uv, depth, F, w, h, zbuffer=True)
+    mask = np.zeros((h, w), np.uint8)
+    window = model_window(uv, depth, w, h)
+    if window is None:
+        empty = np.zeros((0, 2), np.int64)
+        return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
+    # The z-buffer and the contour scan cover the model's window only (the same pixels).
+    x_lo, y_lo, x_hi, y_hi = window
+    win, _, tri = rasterize_window(uv, depth, F, window)
+    mask[y_lo:y_hi, x_lo:x_hi] = win
     # Every contour pixel has an outside 4-neighbour: at most one per pixel on the
     # boundary of the filled region, bounded by the number of filled pixels.
-    n_max = min(int(np.count_nonzero(mask)), w * h)
+    n_max = int(np.count_nonzero(win))
     xy = np.empty((n_max, 2), np.int64)
     points = np.empty((n_max, 3))
     segment = np.empty(n_max, np.int64)
-    k = _lift_contour(mask, tri, uv, depth, F, V,
+    k = _lift_contour(win, tri, x_lo, y_lo, uv, depth, F, V,
                       np.ascontiguousarray(vertex_segment, dtype=np.int64), xy, points, segment)
     xy, points, segment = xy[:k], points[:k], segment[:k]
     return ModelView(mask, xy, points, segment, contour_normals(mask, xy))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from clothmocap_core import kinematics as kin
-from clothmocap_core.raster import rasterize
+from clothmocap_core.raster import model_window, rasterize, rasterize_window
 from clothmocap_tracker import synthetic_scene as ss
 from clothmocap_tracker.correspondences import camera_correspondences, image_contour
 from clothmocap_tracker.projection import (contour_pixels, project_model, project_working,
@@ -33,21 +33,67 @@ def test_project_working_matches_camera_project(scene, scale):
         assert np.allclose(depth, depth0, rtol=0, atol=1e-12)
 
 
+def _reference_contour(cam, V, faces):
+    """Return the full-image z-buffer mask, triangles and model contour pixels (scale 0.5)."""
+    uv, depth = project_working(cam, V, 0.5)
+    mask, _, tri = rasterize(uv, depth, faces, 160, 120, zbuffer=True)
+    _, xy = contour_pixels(mask)
+    return mask, tri, xy[tri[xy[:, 1], xy[:, 0]] >= 0]
+
+
 def test_model_contour_is_the_mask_contour_lifted_to_the_surface(scene):
     rig, subject, V = scene
     for cam in rig.cameras:
         view = project_model(cam, V, subject.faces, subject.segment, scale=0.5)
-        uv, depth = project_working(cam, V, 0.5)
-        mask, _, tri = rasterize(uv, depth, subject.faces, 160, 120, zbuffer=True)
+        mask, tri, xy = _reference_contour(cam, V, subject.faces)
         assert np.array_equal(view.mask, mask)
-        _, xy = contour_pixels(mask)
-        xy = xy[tri[xy[:, 1], xy[:, 0]] >= 0]
         assert len(xy) > 50 and np.array_equal(view.contour, xy)
         # Each lifted point lies on its pixel's front-most triangle and projects back onto it.
         back = to_working(cam.project(view.points)[0], 0.5)
         assert np.abs(back - view.contour).max() < 0.02
         f = tri[xy[:, 1], xy[:, 0]]
         assert np.all((view.segment[:, None] == subject.segment[subject.faces[f]]).any(1))
+
+
+def test_window_rasterization_is_the_full_image_one_cropped():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(-40.0, 200.0, (300, 2))
+    depth = rng.uniform(-0.5, 3.0, 300)          # some triangles behind the camera
+    uv[7] = np.nan                                 # and one vertex that projects nowhere
+    faces = rng.integers(0, 300, (120, 3))
+    mask, zbuf, ids = rasterize(uv, depth, faces, 160, 120, zbuffer=True)
+    window = model_window(uv, depth, 160, 120)
+    x_lo, y_lo, x_hi, y_hi = window
+    ys, xs = np.nonzero(mask)
+    assert xs.min() >= x_lo and xs.max() < x_hi and ys.min() >= y_lo and ys.max() < y_hi
+    for win in (window, (20, 10, 90, 70)):          # also a window that cuts triangles
+        x_lo, y_lo, x_hi, y_hi = win
+        m, z, i = rasterize_window(uv, depth, faces, win)
+        assert np.array_equal(m, mask[y_lo:y_hi, x_lo:x_hi])
+        assert np.array_equal(z, zbuf[y_lo:y_hi, x_lo:x_hi])
+        assert np.array_equal(i, ids[y_lo:y_hi, x_lo:x_hi])
+    assert model_window(uv, -np.ones(300), 160, 120) is None
+    assert model_window(uv + 1000.0, depth, 160, 120) is None
+
+
+def test_model_contour_at_the_image_border(scene):
+    # Only the window of the model is rasterized: a model cut by the image border keeps its
+    # border pixels as contour, as in the full-image definition.
+    rig, subject, V = scene
+    cam = rig.cameras[0]
+    right = cam.R[0]                      # the camera's x axis in the world
+    borders = set()
+    for shift in (2.0 * right, -2.0 * right, [0.0, 0.0, 1.5], [0.0, 0.0, -1.5]):
+        Vs = V + shift
+        view = project_model(cam, Vs, subject.faces, subject.segment, scale=0.5)
+        mask, _, xy = _reference_contour(cam, Vs, subject.faces)
+        assert np.array_equal(view.mask, mask)
+        assert len(xy) > 20 and np.array_equal(view.contour, xy)
+        for name, edge in (('left', mask[:, 0]), ('right', mask[:, -1]), ('top', mask[0]),
+                           ('bottom', mask[-1])):
+            if edge.any():
+                borders.add(name)
+    assert borders == {'left', 'right', 'top', 'bottom'}
 
 
 def test_correspondences_pair_within_range_and_weights_sum_to_one(scene):
