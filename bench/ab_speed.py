@@ -38,7 +38,8 @@ def _pipeline(seq, args, side):
         seq, seg_params=LevelSetParams(**seg_set), refine_seg_params=LevelSetParams(**seg_set),
         tracker_params=TrackerParams(**tracker_set),
         refine_trial_passes=passes if passes > 0 else None,
-        refine_workers=getattr(args, f'{side}_workers'))
+        refine_workers=getattr(args, f'{side}_workers'),
+        refine_trial_wind=getattr(args, f'{side}_trial_wind'))
 
 
 def main(argv=None):
@@ -55,6 +56,8 @@ def main(argv=None):
         ap.add_argument(f'--{side}-trial-passes', type=int, default=0 if side == 'a' else 1,
                         help='refine_trial_passes (0: as the frame\'s own registration)')
         ap.add_argument(f'--{side}-workers', type=int, default=2, help='refine_workers')
+        ap.add_argument(f'--{side}-trial-wind', type=int, choices=(0, 1), default=None,
+                        help='refine_trial_wind (default: the tracker node\'s)')
     args = ap.parse_args(argv)
     if args.seq is None:
         bags = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'bags')

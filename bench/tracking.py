@@ -134,12 +134,18 @@ def gt_source(frame, priors, names):
     return {n: frame.get((n, 'ground_truth/mask')) for n in names}
 
 
-def track_sequence(frames, rig, subject, params, source, stamps_gt):
-    """Run the tracker over a frame iterator; return estimates aligned with the GT stamps."""
+def track_sequence(frames, rig, subject, params, source, stamps_gt, loop_options=None):
+    """Run the tracker over a frame iterator; return estimates aligned with the GT stamps.
+
+    ``loop_options``: keyword arguments of the InFrameLoop (None: the tracker node's defaults).
+    """
     tracker = Tracker(rig, subject, params)
     from clothmocap_tracker.inframe import InFrameLoop
     # The real pipeline refines each frame as the tracker node does; GT masks need no rounds.
-    loop = InFrameLoop(tracker, rounds=2 if getattr(source, 'images', False) else 0)
+    if getattr(source, 'images', False):
+        loop = InFrameLoop(tracker, **(loop_options or {}))
+    else:
+        loop = InFrameLoop(tracker, rounds=0)
     index = {int(t): i for i, t in enumerate(stamps_gt)}
     F = len(stamps_gt)
     theta = np.full((F, kin.N_JOINTS), np.nan)
@@ -257,7 +263,8 @@ def run_bag_sequence(seq_dir, args, out):
         print(f'{name} [{subject.garment.type}, {len(names)} cameras, '
               f'{len(gt["stamps"])} frames] masks={label}')
         try:
-            est = track_sequence(frames(), rig, subject, params, source, gt['stamps'])
+            est = track_sequence(frames(), rig, subject, params, source, gt['stamps'],
+                                 args.loop_options)
         except RuntimeError as err:
             print(f'  skipped: {err}')
             continue
@@ -324,10 +331,14 @@ def main(argv=None):
     ap.add_argument('--json', default='', help='write the summaries to this JSON file')
     ap.add_argument('--set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields')
+    ap.add_argument('--loop-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override InFrameLoop arguments (rounds, trial_wind, ...; the '
+                    'tracker node\'s refine_* parameters)')
     args = ap.parse_args(argv)
     from clothmocap_bringup.inprocess import parse_overrides
     try:
         args.overrides = parse_overrides(args.set)
+        args.loop_options = parse_overrides(args.loop_set)
     except ValueError as err:
         ap.error(str(err))
     os.makedirs(args.out, exist_ok=True)

@@ -143,11 +143,14 @@ class Pipeline:
         The tracker node's ``refine_trial_passes`` (None: as the frame's own registration).
     refine_steady_deg, refine_steady_mm : float
         The tracker node's parameters of the same names (0 deg: every round).
+    refine_trial_wind : bool or None
+        The tracker node's ``refine_trial_wind`` (None: the InFrameLoop default).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
                  refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
-                 refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0):
+                 refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0,
+                 refine_trial_wind=None):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -161,6 +164,8 @@ class Pipeline:
                                 seg_params=refine_seg_params, workers=refine_workers,
                                 trial_passes=refine_trial_passes,
                                 steady_deg=refine_steady_deg, steady_mm=refine_steady_mm)
+        if refine_trial_wind is not None:
+            self.loop.trial_wind = bool(refine_trial_wind)
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

@@ -55,10 +55,20 @@ class InFrameLoop:
         registration is the frame's result (the remaining rounds are skipped).  Only with
         full trial registrations (``trial_passes`` None or the tracker's own); 0 = always
         every round.
+    trial_wind : bool
+        Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
+        candidates each).  False (the default): they drape with the wind the tracker already
+        has (the previous frame's) and only the frame's final registration searches it, which
+        makes the tracker about 5 % faster (``bench/ab_speed.py``) with the suite's accuracy
+        unchanged (README).  With ``steady_deg`` > 0 a trial registration may become the
+        frame's result, so the trials then search the wind whatever this says.
     """
 
+    #: Default of ``trial_wind`` (and of the tracker node's ``refine_trial_wind``).
+    TRIAL_WIND = False
+
     def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
-                 trial_passes=None, steady_deg=0.0, steady_mm=10.0):
+                 trial_passes=None, steady_deg=0.0, steady_mm=10.0, trial_wind=TRIAL_WIND):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
@@ -67,6 +77,7 @@ class InFrameLoop:
         self.trial_passes = None if trial_passes is None else max(1, int(trial_passes))
         self.steady_deg = float(steady_deg)
         self.steady_mm = float(steady_mm)
+        self.trial_wind = bool(trial_wind)
         #: Rounds registered for each of the last 1000 frames (the last one included), for
         #: diagnostics (bounded: a live tracker runs for days).
         self.rounds_done = collections.deque(maxlen=1000)
@@ -132,9 +143,7 @@ class InFrameLoop:
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
-        trial = None
-        if self.trial_passes is not None and self.trial_passes != tr.params.passes:
-            trial = dataclasses.replace(tr.params, passes=self.trial_passes)
+        trial = self.trial_params()
         prev = None
         for r in range(self.rounds):
             state = tr.state()
@@ -156,6 +165,17 @@ class InFrameLoop:
         self.rounds_done.append(self.rounds + 1)
         res.refined = masks
         return res
+
+    def trial_params(self):
+        """Return the TrackerParams of the trial registrations, or None if the tracker's own."""
+        tr = self.tracker
+        changes = {}
+        if self.trial_passes is not None and self.trial_passes != tr.params.passes:
+            changes['passes'] = self.trial_passes
+        if (not self.trial_wind and self.steady_deg <= 0 and tr.garment is not None
+                and tr.params.wind_samples > 0):
+            changes['wind_samples'] = 0
+        return dataclasses.replace(tr.params, **changes) if changes else None
 
     def _steady(self, a, b):
         """Whether registrations ``a`` and ``b`` (FrameResult) agree within the thresholds."""

@@ -208,6 +208,10 @@ class TrackerNode(Node):
         self.declare_parameter('refine_steady_mm', 10.0, d(
             description='Root translation threshold of refine_steady_deg (mm)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]))
+        self.declare_parameter('refine_trial_wind', InFrameLoop.TRIAL_WIND, d(
+            description='Whether the trial registrations of the refinement rounds search the '
+            'wind too (false: they keep the previous frame\'s wind; the frame\'s own '
+            'registration always searches it)'))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
@@ -249,7 +253,8 @@ class TrackerNode(Node):
                                 trial_passes=self.get_parameter('refine_trial_passes').value
                                 or None,
                                 steady_deg=self.get_parameter('refine_steady_deg').value,
-                                steady_mm=self.get_parameter('refine_steady_mm').value)
+                                steady_mm=self.get_parameter('refine_steady_mm').value,
+                                trial_wind=self.get_parameter('refine_trial_wind').value)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

@@ -72,11 +72,13 @@ def test_refinement_threads_do_not_change_the_estimates():
         np.testing.assert_array_equal(tha, thb)
 
 
-def test_trial_registrations_use_trial_passes():
-    subject = ss.make_subject()
+def _trial_params_seen(garment='none', **loop_options):
+    """Return (passes, wind_samples) of every registration of 3 frames through the loop."""
+    subject = ss.make_subject(garment)
     rig = ss.make_rig(width=320, height=240, focal=310.0)
     M, th = ss.walk(3)
-    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False, passes=2))
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=garment != 'none',
+                                             passes=2))
     tr.reset(initial=(M[0], th[0]))
     params = tr.params
     seen = []
@@ -84,19 +86,38 @@ def test_trial_registrations_use_trial_passes():
 
     def recording(*args, **kwargs):
         res = track(*args, **kwargs)
-        seen.append(tr.params.passes if kwargs.get('params') is None else
-                    kwargs['params'].passes)
+        p = kwargs.get('params') or tr.params
+        seen.append((p.passes, p.wind_samples))
         return res
     tr.track = recording
-    loop = InFrameLoop(tr, rounds=2, workers=1, trial_passes=1)
+    loop = InFrameLoop(tr, rounds=2, workers=1, **loop_options)
     rng = np.random.default_rng(5)
     for k in range(3):
         truth = ss.render(rig, subject, M[k], th[k])
         loop.track(truth, k * 40_000_000, images=_images(rig, truth, rng))
+    assert tr.params is params
+    return seen
+
+
+def test_trial_registrations_use_trial_passes():
     # The first frame starts the track (a plain pass); then per frame two trial registrations
     # with one pass and the frame's own with the tracker's two.
-    assert seen == [2] + [1, 1, 2] * 2
-    assert tr.params is params
+    w = TrackerParams().wind_samples
+    assert _trial_params_seen(trial_passes=1, trial_wind=True) == [(2, w)] + [
+        (1, w), (1, w), (2, w)] * 2
+
+
+def test_trial_registrations_keep_the_wind_unless_trial_wind():
+    # Without trial_wind only the frame's own registration searches the wind.
+    w = TrackerParams().wind_samples
+    assert w > 0
+    assert _trial_params_seen('skirt', trial_wind=False) == [(2, w)] + [
+        (2, 0), (2, 0), (2, w)] * 2
+    assert _trial_params_seen('skirt', trial_wind=True) == [(2, w)] * 7
+    # A trial may become the frame's result once steady: it searches the wind then.
+    assert _trial_params_seen('skirt', trial_wind=False, steady_deg=1e-6) == [(2, w)] * 7
+    # Without a garment there is no wind: the trials are the tracker's own registrations.
+    assert _trial_params_seen(trial_wind=False) == [(2, w)] * 7
 
 
 def test_rounds_stop_once_steady():
