@@ -59,7 +59,7 @@ class InFrameLoop:
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
         candidates each).  False (the default): they drape with the wind the tracker already
         has (the previous frame's) and only the frame's final registration searches it, which
-        makes the tracker about 5 % faster (``bench/ab_speed.py``) with the suite's accuracy
+        makes the tracker 2-5 % faster (``bench/ab_speed.py``) with the suite's accuracy
         unchanged (README).  With ``steady_deg`` > 0 a trial registration may become the
         frame's result, so the trials then search the wind whatever this says.
     """
