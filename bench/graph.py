@@ -13,13 +13,19 @@ Printed: frames per second of both, the graph's overhead over the in-process fig
 graph's start-up time, and the hip/knee RMS of both against the ground truth (the graph must
 give the same answer). Targets (issue 6): whole graph >= 3 frames/s; overhead < 15 %.
 
+This machine's speed drifts between runs by more than the overhead target (the in-process
+half has measured 58.6 and 65.8 s on the same code), so by default the in-process run
+brackets the graph run, once before and once after (``--inprocess-runs 2``); the overhead is
+against their mean, and their difference is printed as the drift.
+
 The sequence is a 150-frame standard sequence (default ``shorts_knee_bending`` from
 ``bags/``), generated with the studio when it is missing.
 
 Usage::
 
     python bench/graph.py [--bags bags] [--name shorts_knee_bending] [--seq DIR]
-                          [--frames N] [--skip-inprocess] [--json out.json]
+                          [--frames N] [--skip-inprocess] [--inprocess-runs N]
+                          [--json out.json]
 """
 
 import argparse
@@ -96,6 +102,39 @@ def run_inprocess(seq_dir, max_frames=None):
     return wall, t_setup, est
 
 
+def run_inprocess_fresh(seq_dir, max_frames=None):
+    """Run :func:`run_inprocess` in a fresh Python process (imports and set-up paid alike).
+
+    Returns
+    -------
+    dict
+        ``wall_s``, ``setup_s``, ``frames``, ``hip_knee_rms_deg``, ``seg_ms_median``,
+        ``track_ms_median``.
+    """
+    with tempfile.TemporaryDirectory(prefix='bench_graph_inprocess_') as tmp:
+        path = os.path.join(tmp, 'figures.json')
+        cmd = [sys.executable, os.path.abspath(__file__), '--seq', seq_dir,
+               '--inprocess-only', path]
+        if max_frames:
+            cmd += ['--max-frames', str(max_frames)]
+        r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f'bench/graph: the in-process run failed with status '
+                             f'{r.returncode}\n{r.stdout}')
+        with open(path) as f:
+            return json.load(f)
+
+
+def _inprocess_only(seq_dir, path, max_frames):
+    wall, setup, est = run_inprocess(seq_dir, max_frames=max_frames)
+    with open(path, 'w') as f:
+        json.dump({'wall_s': wall, 'setup_s': setup, 'frames': int(len(est['stamps'])),
+                   'hip_knee_rms_deg': hip_knee_rms(seq_dir, est),
+                   'seg_ms_median': est['seg_ms_median'],
+                   'track_ms_median': est['track_ms_median']}, f)
+    return 0
+
+
 def hip_knee_rms(seq_dir, est):
     """Return the hip/knee RMS error in degrees against the ground truth (NaN without)."""
     from clothmocap_bringup.report import joint_errors
@@ -119,11 +158,21 @@ def main(argv=None):
     p.add_argument('--seq', help='use this sequence directory instead')
     p.add_argument('--frames', type=int, help='generate with this many frames')
     p.add_argument('--skip-inprocess', action='store_true')
+    p.add_argument('--inprocess-runs', type=int, default=2, choices=(1, 2),
+                   help='in-process runs: 2 = before and after the graph (default), 1 = after')
     p.add_argument('--json', help='also write the figures to this file')
+    p.add_argument('--inprocess-only', metavar='JSON', help=argparse.SUPPRESS)
+    p.add_argument('--max-frames', type=int, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.inprocess_only:      # one in-process run (a child of the benchmark)
+        return _inprocess_only(args.seq, args.inprocess_only, args.max_frames)
 
     from clothmocap_bringup.report import read_estimates
     seq = obtain_sequence(args)
+    inprocess = []      # run_inprocess_fresh figures per in-process run
+    if not args.skip_inprocess and args.inprocess_runs == 2:
+        print('bench/graph: the frames in one process (before the graph) ...', flush=True)
+        inprocess.append(run_inprocess_fresh(seq))
     with tempfile.TemporaryDirectory(prefix='bench_graph_') as tmp:
         out = os.path.join(tmp, 'run')
         print(f'bench/graph: clothmocap run {seq} (lockstep) ...', flush=True)
@@ -143,12 +192,18 @@ def main(argv=None):
     }
     if not args.skip_inprocess:
         print('bench/graph: the same frames in one process ...', flush=True)
-        i_wall, i_setup, i_est = run_inprocess(seq, max_frames=frames)
-        figures.update(inprocess_wall_s=i_wall, inprocess_setup_s=i_setup,
-                       inprocess_fps=len(i_est['stamps']) / i_wall,
-                       inprocess_hip_knee_rms_deg=hip_knee_rms(seq, i_est),
-                       inprocess_seg_ms_median=i_est['seg_ms_median'],
-                       inprocess_track_ms_median=i_est['track_ms_median'],
+        inprocess.append(run_inprocess_fresh(seq, max_frames=frames))
+        if inprocess[0]['frames'] != inprocess[-1]['frames']:
+            inprocess = inprocess[-1:]    # the graph did fewer frames: compare those only
+        walls = [r['wall_s'] for r in inprocess]
+        i_wall = float(np.mean(walls))
+        last = inprocess[-1]
+        figures.update(inprocess_wall_s=i_wall, inprocess_walls_s=walls,
+                       inprocess_setup_s=last['setup_s'],
+                       inprocess_fps=last['frames'] / i_wall,
+                       inprocess_hip_knee_rms_deg=last['hip_knee_rms_deg'],
+                       inprocess_seg_ms_median=last['seg_ms_median'],
+                       inprocess_track_ms_median=last['track_ms_median'],
                        overhead=g_wall / i_wall - 1.0)
     f = figures
     print()
@@ -170,8 +225,11 @@ def main(argv=None):
         print(f'  in-process per frame (median): 4 x segmentation '
               f'{f["inprocess_seg_ms_median"]:.0f} ms + tracker and priors '
               f'{f["inprocess_track_ms_median"]:.0f} ms')
+        walls = f['inprocess_walls_s']
+        runs = (f' (mean of {len(walls)} runs, before / after the graph: '
+                + ' / '.join(f'{w:.1f}' for w in walls) + ' s)') if len(walls) > 1 else ''
         print(f'in-process (segmentation + tracker cores, set-up included): '
-              f'{f["inprocess_wall_s"]:.1f} s = {f["inprocess_fps"]:.2f} frames/s '
+              f'{f["inprocess_wall_s"]:.1f} s = {f["inprocess_fps"]:.2f} frames/s{runs} '
               f'(set-up {f["inprocess_setup_s"]:.1f} s); hip/knee RMS '
               f'{f["inprocess_hip_knee_rms_deg"]:.2f} deg')
         print(f'graph overhead: {100 * f["overhead"]:+.1f} %  [target < '
