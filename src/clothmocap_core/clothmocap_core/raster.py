@@ -86,15 +86,12 @@ def rasterize(uv, depth, faces, width, height, zbuffer=False):
     triangle : (height, width) int64
         Only with ``zbuffer``: front-most triangle index, -1 where empty.
     """
+    if zbuffer:
+        return rasterize_window(uv, depth, faces, (0, 0, width, height))
     uv = np.ascontiguousarray(uv, dtype=np.float64)
     depth = np.ascontiguousarray(depth, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     mask = np.zeros((height, width), dtype=np.uint8)
-    if zbuffer:
-        zbuf = np.full((height, width), np.inf)
-        ids = np.full((height, width), -1, dtype=np.int64)
-        _raster(uv, depth, faces, 0, 0, width, height, zbuf, ids, mask)
-        return mask, zbuf, ids
     _raster_mask(uv, depth, faces, 0, 0, width, height, mask)
     return mask
 
@@ -154,7 +151,7 @@ def model_window(uv, depth, width, height, margin=1):
     x_lo, y_lo = max(int(lo[0]), 0), max(int(lo[1]), 0)
     x_hi, y_hi = min(int(hi[0]), int(width)), min(int(hi[1]), int(height))
     if x_lo >= x_hi or y_lo >= y_hi:
-        return None
+        return None    # an image without pixels
     return x_lo, y_lo, x_hi, y_hi
 
 

@@ -221,6 +221,12 @@ def _lift_contour(mask, tri, x_lo, y_lo, uv, depth, faces, V, vseg, xy, points, 
     return k
 
 
+def _without_contour(mask):
+    """Return a ModelView of ``mask`` with an empty contour."""
+    empty = np.zeros((0, 2), np.int64)
+    return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
+
+
 def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_contour=True):
     """Rasterize a world-frame model and lift its contour pixels to 3D surface points.
 
@@ -246,15 +252,12 @@ def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_conto
     V = np.ascontiguousarray(vertices, dtype=np.float64)
     uv, depth = project_working(camera, V, scale)
     if not with_contour:
-        mask = rasterize(uv, depth, faces, w, h)
-        empty = np.zeros((0, 2), np.int64)
-        return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
+        return _without_contour(rasterize(uv, depth, faces, w, h))
     F = np.ascontiguousarray(faces, dtype=np.int64)
     mask = np.zeros((h, w), np.uint8)
     window = model_window(uv, depth, w, h)
     if window is None:
-        empty = np.zeros((0, 2), np.int64)
-        return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
+        return _without_contour(mask)
     # The z-buffer and the contour scan cover the model's window only (the same pixels).
     x_lo, y_lo, x_hi, y_hi = window
     win, _, tri = rasterize_window(uv, depth, F, window)
