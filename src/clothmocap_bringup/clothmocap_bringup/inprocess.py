@@ -163,9 +163,9 @@ class Pipeline:
         self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
                                 seg_params=refine_seg_params, workers=refine_workers,
                                 trial_passes=refine_trial_passes,
-                                steady_deg=refine_steady_deg, steady_mm=refine_steady_mm)
-        if refine_trial_wind is not None:
-            self.loop.trial_wind = bool(refine_trial_wind)
+                                steady_deg=refine_steady_deg, steady_mm=refine_steady_mm,
+                                trial_wind=(InFrameLoop.TRIAL_WIND if refine_trial_wind is None
+                                            else refine_trial_wind))
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.
