@@ -6,16 +6,17 @@ cores, as ``bench/fig5_rounds.py`` and the graph run them) share one process and
 frame by frame on the same images, so the drift of this machine's speed between runs (the
 same configuration has measured 382 and 512 ms per frame in two runs) hits both alike.
 Configuration A is the defaults plus ``--a-*`` overrides, B the defaults plus ``--b-*``;
-without options B has one-pass trial registrations (``refine_trial_passes`` 1, not the
-default).  Printed: median and mean segmentation and tracker time per frame of each (the first
-``--warmup`` frames, start-up and initialization, not counted), B relative to A, and the
-largest difference of the estimates (0 when B should give the same answer).
+without options B has full trial registrations (``refine_trial_passes`` 0: as many passes
+as the frame's own registration; the default is one).  Printed: median and mean
+segmentation and tracker time per frame of each (the first ``--warmup`` frames, start-up and
+initialization, not counted), B relative to A, and the largest difference of the estimates
+(0 when B should give the same answer).
 
 Usage::
 
-    python bench/ab_speed.py [SEQ] [--frames 40] [--b-trial-passes 1]
+    python bench/ab_speed.py [SEQ] [--frames 40] [--b-trial-passes 0]
     python bench/ab_speed.py bags/shorts_knee_bending --b-tracker-set wind_samples=0 \
-        --b-trial-passes 0
+        --b-trial-passes 1
 """
 
 import argparse
@@ -34,10 +35,11 @@ def _pipeline(seq, args, side):
     seg_set = parse_overrides(getattr(args, f'{side}_seg_set'))
     tracker_set = parse_overrides(getattr(args, f'{side}_tracker_set'))
     passes = getattr(args, f'{side}_trial_passes')
+    refine_set = dict(seg_set, **parse_overrides(getattr(args, f'{side}_refine_seg_set')))
     return Pipeline(
-        seq, seg_params=LevelSetParams(**seg_set), refine_seg_params=LevelSetParams(**seg_set),
+        seq, seg_params=LevelSetParams(**seg_set), refine_seg_params=LevelSetParams(**refine_set),
         tracker_params=TrackerParams(**tracker_set),
-        refine_trial_passes=passes if passes > 0 else None,
+        refine_trial_passes=passes,
         refine_workers=getattr(args, f'{side}_workers'),
         refine_trial_wind=getattr(args, f'{side}_trial_wind'))
 
@@ -51,10 +53,14 @@ def main(argv=None):
     for side in ('a', 'b'):
         ap.add_argument(f'--{side}-seg-set', nargs='*', default=[], metavar='NAME=VALUE',
                         help=f'LevelSetParams overrides of {side.upper()} (all rounds)')
+        ap.add_argument(f'--{side}-refine-seg-set', nargs='*', default=[], metavar='NAME=VALUE',
+                        help=f'LevelSetParams overrides of {side.upper()}\'s refinement rounds '
+                        'only (after the --seg-set ones)')
         ap.add_argument(f'--{side}-tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                         help=f'TrackerParams overrides of {side.upper()}')
-        ap.add_argument(f'--{side}-trial-passes', type=int, default=0 if side == 'a' else 1,
-                        help='refine_trial_passes (0: as the frame\'s own registration)')
+        ap.add_argument(f'--{side}-trial-passes', type=int, default=None if side == 'a' else 0,
+                        help='refine_trial_passes (0: as the frame\'s own registration; '
+                        'default: the tracker node\'s for A, 0 for B)')
         ap.add_argument(f'--{side}-workers', type=int, default=2, help='refine_workers')
         ap.add_argument(f'--{side}-trial-wind', type=int, choices=(0, 1), default=None,
                         help='refine_trial_wind (default: the tracker node\'s)')

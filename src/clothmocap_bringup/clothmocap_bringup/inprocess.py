@@ -140,7 +140,8 @@ class Pipeline:
     refine_workers : int
         The tracker node's ``refine_workers``: threads of the refinement rounds.
     refine_trial_passes : int or None
-        The tracker node's ``refine_trial_passes`` (None: as the frame's own registration).
+        The tracker node's ``refine_trial_passes`` (0: as the frame's own registration; None:
+        the node's default, ``InFrameLoop.TRIAL_PASSES``).
     refine_steady_deg, refine_steady_mm : float
         The tracker node's parameters of the same names (0 deg: every round).
     refine_trial_wind : bool or None
@@ -162,7 +163,9 @@ class Pipeline:
         self.tracker = Tracker(self.rig, seq.subject, tracker_params or TrackerParams())
         self.loop = InFrameLoop(self.tracker, refine_rounds, refine_prior_lambda,
                                 seg_params=refine_seg_params, workers=refine_workers,
-                                trial_passes=refine_trial_passes,
+                                trial_passes=(InFrameLoop.TRIAL_PASSES
+                                              if refine_trial_passes is None
+                                              else refine_trial_passes or None),
                                 steady_deg=refine_steady_deg, steady_mm=refine_steady_mm,
                                 trial_wind=(InFrameLoop.TRIAL_WIND if refine_trial_wind is None
                                             else refine_trial_wind))

@@ -45,15 +45,17 @@ class InFrameLoop:
         Registration -> draping passes (``TrackerParams.passes``) of each round's trial
         registration, whose estimate only places the shape prior of the round's segmentations
         (the wind is chosen in its last pass as usual); None: the tracker's own.  The final
-        registration of the frame always runs the tracker's ``passes``.  1 makes the tracker
-        6-22 % faster with the suite's accuracy unchanged but recovers more slowly after a
-        corrupted image (``tests/test_faults.py``), so it is not the default.
+        registration of the frame always runs the tracker's ``passes``.  1 (the default since
+        session 11) makes the tracker about 11 % faster (``bench/ab_speed.py``) with the
+        suite's accuracy unchanged within its spread (README).  With ``steady_deg`` > 0 a
+        trial registration may become the frame's result, so the trials then run the
+        tracker's own passes whatever this says.
     steady_deg, steady_mm : float
         "Until steady" (Fig. 5): when a round's registration moves no joint angle and no
         axis of the root by more than ``steady_deg`` and the root by at most ``steady_mm``
         from the previous round's, its silhouettes already agree with the model, and that
-        registration is the frame's result (the remaining rounds are skipped).  Only with
-        full trial registrations (``trial_passes`` None or the tracker's own); 0 = always
+        registration is the frame's result (the remaining rounds are skipped); the trial
+        registrations are then full ones (the tracker's passes and wind search).  0 = always
         every round.
     trial_wind : bool
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
@@ -66,9 +68,12 @@ class InFrameLoop:
 
     #: Default of ``trial_wind`` (and of the tracker node's ``refine_trial_wind``).
     TRIAL_WIND = False
+    #: Default of ``trial_passes`` (and of the tracker node's ``refine_trial_passes``).
+    TRIAL_PASSES = 1
 
     def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
-                 trial_passes=None, steady_deg=0.0, steady_mm=10.0, trial_wind=TRIAL_WIND):
+                 trial_passes=TRIAL_PASSES, steady_deg=0.0, steady_mm=10.0,
+                 trial_wind=TRIAL_WIND):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
@@ -170,7 +175,8 @@ class InFrameLoop:
         """Return the TrackerParams of the trial registrations, or None if the tracker's own."""
         tr = self.tracker
         changes = {}
-        if self.trial_passes is not None and self.trial_passes != tr.params.passes:
+        if (self.trial_passes is not None and self.trial_passes != tr.params.passes
+                and self.steady_deg <= 0):
             changes['passes'] = self.trial_passes
         if (not self.trial_wind and self.steady_deg <= 0 and tr.garment is not None
                 and tr.params.wind_samples > 0):

@@ -195,7 +195,7 @@ class TrackerNode(Node):
         self.declare_parameter('refine_prior_lambda', 0.2, d(
             description='Shape prior weight of the refinement segmentations',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0)]))
-        self.declare_parameter('refine_trial_passes', 0, d(
+        self.declare_parameter('refine_trial_passes', InFrameLoop.TRIAL_PASSES, d(
             description='Registration -> draping passes of the trial registration of each '
             'refinement round (it only places the next segmentation prior; 0: as many as the '
             'frame\'s own registration)',

@@ -101,23 +101,30 @@ def _trial_params_seen(garment='none', **loop_options):
 
 def test_trial_registrations_use_trial_passes():
     # The first frame starts the track (a plain pass); then per frame two trial registrations
-    # with one pass and the frame's own with the tracker's two.
+    # with one pass (the default) and the frame's own with the tracker's two.
     w = TrackerParams().wind_samples
-    assert _trial_params_seen(trial_passes=1, trial_wind=True) == [(2, w)] + [
-        (1, w), (1, w), (2, w)] * 2
+    assert InFrameLoop.TRIAL_PASSES == 1
+    assert _trial_params_seen(trial_wind=True) == [(2, w)] + [(1, w), (1, w), (2, w)] * 2
+    assert _trial_params_seen(trial_passes=None, trial_wind=True) == [(2, w)] * 7
+    # A trial may become the frame's result once steady: it runs the tracker's passes then.
+    assert _trial_params_seen(trial_wind=True, steady_deg=1e-6) == [(2, w)] * 7
 
 
 def test_trial_registrations_keep_the_wind_unless_trial_wind():
     # Without trial_wind only the frame's own registration searches the wind.
     w = TrackerParams().wind_samples
     assert w > 0
-    assert _trial_params_seen('skirt', trial_wind=False) == [(2, w)] + [
+    full = {'trial_passes': None}
+    assert _trial_params_seen('skirt', trial_wind=False, **full) == [(2, w)] + [
         (2, 0), (2, 0), (2, w)] * 2
-    assert _trial_params_seen('skirt', trial_wind=True) == [(2, w)] * 7
+    assert _trial_params_seen('skirt', trial_wind=True, **full) == [(2, w)] * 7
     # A trial may become the frame's result once steady: it searches the wind then.
     assert _trial_params_seen('skirt', trial_wind=False, steady_deg=1e-6) == [(2, w)] * 7
     # Without a garment there is no wind: the trials are the tracker's own registrations.
-    assert _trial_params_seen(trial_wind=False) == [(2, w)] * 7
+    assert _trial_params_seen(trial_wind=False, **full) == [(2, w)] * 7
+    # With the default one-pass trials.
+    assert _trial_params_seen('skirt', trial_wind=False) == [(2, w)] + [
+        (1, 0), (1, 0), (2, w)] * 2
 
 
 def test_rounds_stop_once_steady():
