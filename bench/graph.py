@@ -221,6 +221,11 @@ def main(argv=None):
         print(f'  per frame (median): image out -> status back {lat["round_trip_median"]:.0f} ms'
               f' = tracker node {lat["tracker_median"]:.0f} ms + segmentation nodes and '
               f'transport {lat["segmentation_and_transport_median"]:.0f} ms')
+        if 'round_trip_mean' in lat:
+            gap = (f'; status back -> next image out {lat["player_gap_mean"]:.0f} ms (median '
+                   f'{lat["player_gap_median"]:.0f})' if 'player_gap_mean' in lat else '')
+            print(f'  per frame (mean): image out -> status back {lat["round_trip_mean"]:.0f} '
+                  f'ms, tracker node {lat["tracker_mean"]:.0f} ms{gap}')
     if 'overhead' in f:
         print(f'  in-process per frame (median): 4 x segmentation '
               f'{f["inprocess_seg_ms_median"]:.0f} ms + tracker and priors '

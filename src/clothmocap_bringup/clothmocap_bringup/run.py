@@ -381,6 +381,9 @@ class Run:
         last_defects = 0
         done_stamps = set()
         sent, latency = {}, []
+        # Status of one frame seen -> the next frame published (the player's share: reading
+        # the bag and publishing the images), seconds.
+        last_done_t, gaps = None, []
         recorder_statuses = 0
         player_done = None
         interrupted_at = None
@@ -396,6 +399,9 @@ class Run:
                 if name == 'player':
                     if kind == 'published' and 't' in ev:
                         sent.setdefault(ev['stamp'], ev['t'])
+                        if last_done_t is not None:
+                            gaps.append(ev['t'] - last_done_t)
+                            last_done_t = None
                     elif kind == 'ready':
                         s['startup_s'] = time.monotonic() - t_start
                         progress.start()
@@ -405,6 +411,7 @@ class Run:
                             if ev['stamp'] in sent and 't' in ev:
                                 latency.append((ev['t'] - sent[ev['stamp']],
                                                 ev.get('processing_ms', 0.0) / 1000.0))
+                                last_done_t = ev['t']
                             outcome = ev.get('outcome', 0)
                             key = OUTCOMES[outcome] if 0 <= outcome < len(OUTCOMES) \
                                 else str(outcome)
@@ -488,7 +495,12 @@ class Run:
                 'round_trip_median': float(np.median(lat[:, 0]) * 1000),
                 'tracker_median': float(np.median(lat[:, 1]) * 1000),
                 'segmentation_and_transport_median': float(np.median(lat[:, 0] - lat[:, 1])
-                                                           * 1000)}
+                                                           * 1000),
+                'round_trip_mean': float(np.mean(lat[:, 0]) * 1000),
+                'tracker_mean': float(np.mean(lat[:, 1]) * 1000)}
+            if gaps:
+                s['latency_ms']['player_gap_median'] = float(np.median(gaps) * 1000)
+                s['latency_ms']['player_gap_mean'] = float(np.mean(gaps) * 1000)
         if player_done is not None:
             for key in ('missing_status', 'late', 'skipped_duplicates', 'unexpected_status'):
                 if key in player_done:
