@@ -334,12 +334,19 @@ def main(argv=None):
     ap.add_argument('--loop-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override InFrameLoop arguments (rounds, trial_wind, ...; the '
                     'tracker node\'s refine_* parameters)')
+    ap.add_argument('--refine-seg-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override LevelSetParams fields of the refinement segmentations only '
+                    '(e.g. scale=0.5; the first round keeps the segmentation nodes\' defaults)')
     args = ap.parse_args(argv)
     from clothmocap_bringup.inprocess import parse_overrides
     try:
         args.overrides = parse_overrides(args.set)
         args.loop_options = parse_overrides(args.loop_set)
-    except ValueError as err:
+        if args.refine_seg_set:
+            from clothmocap_segmentation.levelset import LevelSetParams
+            args.loop_options['seg_params'] = LevelSetParams(
+                **parse_overrides(args.refine_seg_set))
+    except (TypeError, ValueError) as err:
         ap.error(str(err))
     os.makedirs(args.out, exist_ok=True)
     all_results = {}
