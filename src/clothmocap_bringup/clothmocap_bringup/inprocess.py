@@ -165,7 +165,7 @@ class Pipeline:
                                 seg_params=refine_seg_params, workers=refine_workers,
                                 trial_passes=(InFrameLoop.TRIAL_PASSES
                                               if refine_trial_passes is None
-                                              else refine_trial_passes or None),
+                                              else refine_trial_passes),
                                 steady_deg=refine_steady_deg, steady_mm=refine_steady_mm,
                                 trial_wind=(InFrameLoop.TRIAL_WIND if refine_trial_wind is None
                                             else refine_trial_wind))

@@ -44,11 +44,11 @@ class InFrameLoop:
     trial_passes : int or None
         Registration -> draping passes (``TrackerParams.passes``) of each round's trial
         registration, whose estimate only places the shape prior of the round's segmentations
-        (the wind is chosen in its last pass as usual); None: the tracker's own.  The final
-        registration of the frame always runs the tracker's ``passes``.  1 (the default since
-        session 11) makes the tracker about 11 % faster (``bench/ab_speed.py``) with the
-        suite's accuracy unchanged within its spread (README).  With ``steady_deg`` > 0 a
-        trial registration may become the frame's result, so the trials then run the
+        (the wind is chosen in its last pass as usual); None or 0: the tracker's own.  The
+        final registration of the frame always runs the tracker's ``passes``.  1 (the default
+        since session 11) makes the tracker about 11 % faster (``bench/ab_speed.py``) with
+        the suite's accuracy unchanged within its spread (README).  With ``steady_deg`` > 0
+        a trial registration may become the frame's result, so the trials then run the
         tracker's own passes whatever this says.
     steady_deg, steady_mm : float
         "Until steady" (Fig. 5): when a round's registration moves no joint angle and no
@@ -79,7 +79,7 @@ class InFrameLoop:
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
         self.workers = max(1, int(workers))
-        self.trial_passes = None if trial_passes is None else max(1, int(trial_passes))
+        self.trial_passes = max(1, int(trial_passes)) if trial_passes else None
         self.steady_deg = float(steady_deg)
         self.steady_mm = float(steady_mm)
         self.trial_wind = bool(trial_wind)

@@ -106,6 +106,7 @@ def test_trial_registrations_use_trial_passes():
     assert InFrameLoop.TRIAL_PASSES == 1
     assert _trial_params_seen(trial_wind=True) == [(2, w)] + [(1, w), (1, w), (2, w)] * 2
     assert _trial_params_seen(trial_passes=None, trial_wind=True) == [(2, w)] * 7
+    assert _trial_params_seen(trial_passes=0, trial_wind=True) == [(2, w)] * 7
     # A trial may become the frame's result once steady: it runs the tracker's passes then.
     assert _trial_params_seen(trial_wind=True, steady_deg=1e-6) == [(2, w)] * 7
 
