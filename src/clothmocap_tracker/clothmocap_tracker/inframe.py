@@ -173,13 +173,13 @@ class InFrameLoop:
 
     def trial_params(self):
         """Return the TrackerParams of the trial registrations, or None if the tracker's own."""
+        if self.steady_deg > 0:
+            return None     # a trial may become the frame's result: a full registration
         tr = self.tracker
         changes = {}
-        if (self.trial_passes is not None and self.trial_passes != tr.params.passes
-                and self.steady_deg <= 0):
+        if self.trial_passes is not None and self.trial_passes != tr.params.passes:
             changes['passes'] = self.trial_passes
-        if (not self.trial_wind and self.steady_deg <= 0 and tr.garment is not None
-                and tr.params.wind_samples > 0):
+        if not self.trial_wind and tr.garment is not None and tr.params.wind_samples > 0:
             changes['wind_samples'] = 0
         return dataclasses.replace(tr.params, **changes) if changes else None
 

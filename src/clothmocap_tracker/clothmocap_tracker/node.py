@@ -250,8 +250,7 @@ class TrackerNode(Node):
         self.loop = InFrameLoop(self.tracker, self.get_parameter('refine_rounds').value,
                                 self.get_parameter('refine_prior_lambda').value,
                                 workers=self.get_parameter('refine_workers').value,
-                                trial_passes=self.get_parameter('refine_trial_passes').value
-                                or None,
+                                trial_passes=self.get_parameter('refine_trial_passes').value,
                                 steady_deg=self.get_parameter('refine_steady_deg').value,
                                 steady_mm=self.get_parameter('refine_steady_mm').value,
                                 trial_wind=self.get_parameter('refine_trial_wind').value)
