@@ -3,8 +3,9 @@
 
 Two :class:`clothmocap_bringup.inprocess.Pipeline` objects (the segmentation and tracker
 cores, as ``bench/fig5_rounds.py`` and the graph run them) share one process and alternate
-frame by frame on the same images, so the drift of this machine's speed between runs (the
-same configuration has measured 382 and 512 ms per frame in two runs) hits both alike.
+frame by frame on the same images (which of the two goes first alternates too), so the drift
+of this machine's speed between runs (the same configuration has measured 382 and 512 ms per
+frame in two runs) hits both alike.
 Configuration A is the defaults plus ``--a-*`` overrides, B the defaults plus ``--b-*``;
 without options B has full trial registrations (``refine_trial_passes`` 0: as many passes
 as the frame's own registration; the default is one).  Printed: median and mean
@@ -20,6 +21,7 @@ Usage::
 """
 
 import argparse
+import itertools
 import os
 
 import numpy as np
@@ -42,6 +44,27 @@ def _pipeline(seq, args, side):
         refine_trial_passes=passes,
         refine_workers=getattr(args, f'{side}_workers'),
         refine_trial_wind=getattr(args, f'{side}_trial_wind'))
+
+
+def _alternating(frames_a, frames_b):
+    """Yield ``(frame_a, frame_b)`` pairs, A's frame run first on even frames, B's on odd ones.
+
+    A frame's tail (deferred background updates, garbage collection) may still run when the
+    other configuration starts its frame; alternating the order makes any such effect hit both
+    alike.  (With A always first, two runs of the same pair of configurations, swapped between
+    A and B, disagreed: B / A 1.037 and 1.256; the same configuration on both sides gave
+    1.001.)
+    """
+    for k in itertools.count():
+        if k % 2 == 0:
+            fa = next(frames_a, None)
+            fb = next(frames_b, None)
+        else:
+            fb = next(frames_b, None)
+            fa = next(frames_a, None)
+        if fa is None or fb is None:
+            return
+        yield fa, fb
 
 
 def main(argv=None):
@@ -77,7 +100,8 @@ def main(argv=None):
     times = {'a': ([], []), 'b': ([], [])}
     diff = 0.0
     n = args.frames + args.warmup
-    for fa, fb in zip(a.frames(n, topics=('image_raw',)), b.frames(n, topics=('image_raw',))):
+    for fa, fb in _alternating(a.frames(n, topics=('image_raw',)),
+                               b.frames(n, topics=('image_raw',))):
         if fa.index >= args.warmup:
             for side, f in (('a', fa), ('b', fb)):
                 times[side][0].append(f.seg_seconds)
