@@ -87,6 +87,39 @@ def test_iter_frames_groups_by_stamp_and_skips_duplicates(tmp_path):
     reader.close()
 
 
+def test_lockstep_reads_the_next_frame_while_the_graph_works():
+    # Lockstep: the next frame is read from the bag after a frame is published and before
+    # its status is awaited, so the player's share of a frame is only the publishing.
+    from clothmocap_bringup.player import Player
+    log = []
+    player = Player.__new__(Player)
+    player.mode, player.stop, player.late = 'lockstep', None, 0
+    player.frames_published = 0
+    player.events = lambda *a, **k: None
+    player.flush = lambda: []
+    player.published, player.status_count = {}, {}
+    player.skipped, player.timeouts, player.outcomes = [], [], {}
+    player.unexpected_status = 0
+
+    def frames():
+        for k in range(3):
+            log.append(('read', k))
+            yield k, 0, 0
+
+    def publish(frame, delta, retry=False):
+        log.append(('publish', frame))
+        player.frames_published += 1
+        return frame
+
+    player._frames = frames
+    player._publish = publish
+    player._await_status = lambda frame, delta, stamp, index: log.append(('status', frame))
+    summary = player.play()
+    assert log == [('read', 0), ('publish', 0), ('read', 1), ('status', 0), ('publish', 1),
+                   ('read', 2), ('status', 1), ('publish', 2), ('status', 2)]
+    assert summary['frames'] == 3
+
+
 def test_count_specs():
     assert parse_count_spec(['/a=2', '/b'], 'x') == {'/a': 2, '/b': 1}
     with pytest.raises(ValueError, match='/a=z'):

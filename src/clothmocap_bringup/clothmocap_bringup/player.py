@@ -278,17 +278,38 @@ class Player:
             if first is None or (self.loop and passes >= self.loop):
                 return
 
-    def _lockstep_frame(self, frame, delta):
+    def _lockstep_frame(self, frame, delta, upcoming=None):
         """
-        Publish one frame and wait for its status.
+        Publish one frame and wait for its status; return the next frame, read meanwhile.
 
         After a timeout, wait for the graph to be up again (a node may have been restarted)
         and send the frame again, at most ``retries`` times.
+
+        Parameters
+        ----------
+        frame : bagio.Frame
+        delta : int
+            Stamp shift of this pass, ns.
+        upcoming : iterator of (frame, delta, pass number) or None
+            The frames still to play: the next one is read from the bag while the graph works
+            on this one (reading four 640x480 images takes about 4 ms, otherwise spent
+            between the status and the next frame).
+
+        Returns
+        -------
+        (frame, delta, pass number) or None
+            The next item of ``upcoming`` (None at its end or without it).
         """
-        import rclpy
         stamp = self._publish(frame, delta)
         index = self.frames_published - 1
         self.events('published', index=index, stamp=stamp, t=time.time())
+        following = next(upcoming, None) if upcoming is not None else None
+        self._await_status(frame, delta, stamp, index)
+        return following
+
+    def _await_status(self, frame, delta, stamp, index):
+        """Spin until ``stamp``'s status arrives, sending the frame again after timeouts."""
+        import rclpy
         attempt = 0
         deadline = time.monotonic() + self.frame_timeout
         while not self._frame_done(stamp):
@@ -326,10 +347,13 @@ class Player:
         t0 = None
         current_pass = None
         previous_stamp = None
-        for frame, delta, pass_no in self._frames():
-            if self.mode == 'lockstep':
-                self._lockstep_frame(frame, delta)
-                continue
+        frames = self._frames()
+        if self.mode == 'lockstep':
+            item = next(frames, None)
+            while item is not None and not self.stop:
+                item = self._lockstep_frame(item[0], item[1], frames)
+            frames = ()
+        for frame, delta, pass_no in frames:
             # replay and realtime: recorded timing
             if pass_no != current_pass:
                 t0 = time.monotonic()
