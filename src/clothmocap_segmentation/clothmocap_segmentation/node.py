@@ -217,6 +217,10 @@ class SegmentationNode(Node):
         self.create_subscription(
             Image, 'image_raw', self._on_image, qos_profile_sensor_data,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        ns = self.get_namespace().rstrip('/')
+        self.get_logger().info(
+            f'segmenting {ns}/image_raw -> {ns}/silhouette (shape prior from {ns}/shape_prior, '
+            f'at most {self.get_parameter("prior_max_age_frames").value} frames old)')
 
     # -- parameters ------------------------------------------------------------------------
 
