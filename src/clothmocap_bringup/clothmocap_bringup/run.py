@@ -322,6 +322,10 @@ class Run:
             domain, profile=self.profile,
             discovery_range='SUBNET' if self.profile == 'udp' else 'LOCALHOST'))
         env['PYTHONUNBUFFERED'] = '1'
+        # numpy's OpenBLAS starts a thread per core when it is imported: 0.2 s of CPU per
+        # node process while seven processes start on two cores.  The nodes' matrices are
+        # small (the tracker's estimates are bit-identical with one thread, and no slower).
+        env.setdefault('OPENBLAS_NUM_THREADS', '1')
         env['RCUTILS_COLORIZED_OUTPUT'] = '0'
         logs = os.path.join(self.out, 'logs')
         out_bag = os.path.join(self.out, 'bag')
@@ -521,18 +525,21 @@ class Run:
         return EXIT_OK
 
     def _shutdown(self, group):
-        """Stop the player, then the recorder and the nodes together.
+        """Stop the player, the recorder and the nodes together.
 
-        By now every status the player saw has reached the recorder (see :meth:`_supervise`),
-        so the nodes may stop while the recorder drains and closes the bag.
+        By now the player has played its last frame (or was interrupted) and every status it
+        saw has reached the recorder (see :meth:`_supervise`), which records none of the
+        player's topics: all may stop at once while the recorder drains and closes the bag
+        (one after the other, the player's exit, then the recorder's and the nodes' took
+        1.5 s of a run).
         """
         import queue
         s = self.summary
-        codes = group.stop(['player'], timeout=5.0)
         rest = [n for n in group.children if n not in ('player', 'recorder')]
-        for name in rest + ['recorder']:
+        for name in ['player'] + rest + ['recorder']:
             if name in group.children and group.children[name].poll() is None:
                 group.children[name].signal(signal.SIGINT)
+        codes = group.stop(['player'], timeout=5.0, send=False)
         if 'recorder' in group.children:
             codes.update(group.stop(['recorder'], timeout=60.0, send=False))
             while True:
