@@ -23,7 +23,7 @@ import sys
 import time
 
 from . import bagio
-from .rosutil import EventWriter, init_ros, message_class, publisher_qos
+from .rosutil import EventWriter, exit_without_teardown, init_ros, message_class, publisher_qos
 
 #: Exit status when the graph did not come up within --startup-timeout.
 EXIT_STARTUP = 3
@@ -524,4 +524,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_without_teardown(main())   # (``clothmocap run`` starts it so)

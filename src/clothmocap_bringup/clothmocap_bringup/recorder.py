@@ -24,7 +24,7 @@ import sys
 import time
 
 from . import bagio
-from .rosutil import EventWriter, init_ros, message_class, subscription_qos
+from .rosutil import EventWriter, exit_without_teardown, init_ros, message_class, subscription_qos
 
 #: Topics ``--all`` never records.
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
@@ -325,4 +325,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_without_teardown(main())   # (``clothmocap run`` starts it so)

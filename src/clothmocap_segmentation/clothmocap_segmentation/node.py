@@ -12,6 +12,8 @@ messages, declares parameters and calls the core.
 """
 
 import dataclasses
+import os
+import sys
 
 import cv2
 import numpy as np
@@ -335,3 +337,9 @@ def main(args=None):
 
 if __name__ == '__main__':
     main()
+    # Started with ``python -m`` (as ``clothmocap run`` starts it): ROS is shut down cleanly
+    # by now; skip the interpreter's teardown of numba, OpenCV and the DDS libraries (0.2 s
+    # of CPU per node, while the whole graph stops at once on two cores).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)

@@ -23,6 +23,8 @@ recorded pose as ``initial_root_pose`` / ``initial_joint_angles`` and its frame 
 says so (outcome REINITIALIZED).
 """
 
+import os
+import sys
 import time
 
 from clothmocap_msgs.msg import ClothMesh, TrackingStatus
@@ -490,3 +492,9 @@ def main(args=None):
 
 if __name__ == '__main__':
     main()
+    # Started with ``python -m`` (as ``clothmocap run`` starts it): ROS is shut down cleanly
+    # by now; skip the interpreter's teardown of numba, OpenCV and the DDS libraries (0.2 s
+    # of CPU per node, while the whole graph stops at once on two cores).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
