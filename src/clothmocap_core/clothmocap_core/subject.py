@@ -156,6 +156,106 @@ def _positive(where, field_name, value, allow_zero=False):
     return x
 
 
+#: PLY scalar types -> numpy (without byte order).
+PLY_TYPES = {'char': 'i1', 'int8': 'i1', 'uchar': 'u1', 'uint8': 'u1', 'short': 'i2',
+             'int16': 'i2', 'ushort': 'u2', 'uint16': 'u2', 'int': 'i4', 'int32': 'i4',
+             'uint': 'u4', 'uint32': 'u4', 'float': 'f4', 'float32': 'f4', 'double': 'f8',
+             'float64': 'f8'}
+
+
+def read_ply_triangles(path):
+    """Read a PLY triangle mesh directly, or return None if it needs the general reader.
+
+    Handles what the contract describes and mesh tools write: ascii or binary (either byte
+    order), a ``vertex`` element with scalar properties including ``x, y, z`` (``segment``
+    kept), then a ``face`` element with one list property ``vertex_indices`` (or
+    ``vertex_index``) of triangles, besides scalar properties; nothing else.  Anything else
+    (other elements, polygons, a short file) returns None and :func:`read_mesh` hands the
+    file to trimesh, whose import alone takes 0.5 s (the tracker node's start-up and the
+    graph's pre-flight).
+
+    Returns
+    -------
+    (vertices (n, 3) float64, faces (m, 3) int64, segment (n,) int64 or None) or None
+    """
+    with open(path, 'rb') as f:
+        if f.readline().strip() != b'ply':
+            return None
+        fmt, elements = None, []
+        while True:
+            line = f.readline()
+            if not line:
+                return None
+            words = line.decode('ascii', 'replace').split()
+            if not words or words[0] in ('comment', 'obj_info'):
+                continue
+            if words[0] == 'end_header':
+                break
+            if words[0] == 'format' and len(words) >= 2:
+                fmt = words[1]
+            elif words[0] == 'element' and len(words) == 3:
+                elements.append((words[1], int(words[2]), []))
+            elif words[0] == 'property' and elements:
+                elements[-1][2].append(words[1:])
+            else:
+                return None
+        data = f.read()
+    order = {'binary_little_endian': '<', 'binary_big_endian': '>', 'ascii': None}
+    if fmt not in order or [e[0] for e in elements] != ['vertex', 'face']:
+        return None
+    (_, n_vertices, vprops), (_, n_faces, fprops) = elements
+    if any(len(p) != 2 or p[0] not in PLY_TYPES for p in vprops):
+        return None
+    vnames = [p[1] for p in vprops]
+    lists = [k for k, p in enumerate(fprops) if p[0] == 'list']
+    if not {'x', 'y', 'z'} <= set(vnames) or len(lists) != 1:
+        return None
+    li = lists[0]
+    if (len(fprops[li]) != 4 or fprops[li][3] not in ('vertex_indices', 'vertex_index')
+            or fprops[li][1] not in PLY_TYPES or fprops[li][2] not in PLY_TYPES
+            or any(len(p) != 2 or p[0] not in PLY_TYPES for k, p in enumerate(fprops)
+                   if k != li)):
+        return None
+    e = order[fmt]
+    if e is None:
+        tokens = data.split()
+        nv = n_vertices * len(vprops)
+        nf = n_faces * (len(fprops) + 3)
+        if len(tokens) < nv + nf:
+            return None
+        try:
+            table = np.array(tokens[:nv], dtype=np.float64).reshape(n_vertices, len(vprops))
+            ftable = np.array(tokens[nv:nv + nf], dtype=np.float64).reshape(n_faces, -1)
+        except ValueError:
+            return None
+        # as the declared type (a 'float' column is float32, as in a binary file)
+        columns = {name: table[:, k].astype(PLY_TYPES[t]) for k, (t, name) in enumerate(vprops)}
+        counts = ftable[:, li]
+        faces = ftable[:, li + 1:li + 4]
+    else:
+        vdtype = np.dtype([(name, e + PLY_TYPES[t]) for t, name in vprops])
+        fields = []
+        for k, p in enumerate(fprops):
+            if k == li:
+                fields += [('count', e + PLY_TYPES[p[1]]), ('index', e + PLY_TYPES[p[2]], 3)]
+            else:
+                fields.append((f'p{k}', e + PLY_TYPES[p[0]]))
+        fdtype = np.dtype(fields)
+        if len(data) < n_vertices * vdtype.itemsize + n_faces * fdtype.itemsize:
+            return None
+        vtable = np.frombuffer(data, vdtype, n_vertices)
+        ftable = np.frombuffer(data, fdtype, n_faces, offset=n_vertices * vdtype.itemsize)
+        columns = {name: vtable[name] for name in vnames}
+        counts = ftable['count']
+        faces = ftable['index']
+    if n_faces and not np.all(counts == 3):
+        return None          # polygons: trimesh triangulates them
+    vertices = np.stack([columns['x'], columns['y'], columns['z']], axis=1).astype(np.float64)
+    segment = (np.asarray(columns['segment']).astype(np.int64)
+               if 'segment' in columns else None)
+    return vertices, np.asarray(faces).astype(np.int64).reshape(-1, 3), segment
+
+
 def read_mesh(path, where=None, field_name='mesh'):
     """Read a triangle mesh without reordering its vertices.
 
@@ -171,10 +271,33 @@ def read_mesh(path, where=None, field_name='mesh'):
     segment : (n,) int64 or None
         The PLY vertex property ``segment`` when present.
     """
-    import trimesh
     where = where or path
     if not os.path.isfile(path):
         raise ContractError(where, field_name, f'mesh file not found: {path}')
+    direct = None
+    if path.lower().endswith('.ply'):
+        try:
+            direct = read_ply_triangles(path)
+        except (OSError, ValueError):
+            direct = None      # trimesh reads it, or says what is wrong
+    if direct is not None:
+        vertices, faces, segment = direct
+    else:
+        vertices, faces, segment = _read_mesh_trimesh(path, where, field_name)
+    if len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
+        raise ContractError(where, field_name, f'mesh {os.path.basename(path)} has no triangles')
+    if not np.all(np.isfinite(vertices)):
+        raise ContractError(where, field_name, f'mesh {os.path.basename(path)} has non-finite '
+                            'vertices')
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ContractError(where, field_name, f'mesh {os.path.basename(path)} has face '
+                            f'indices outside its {len(vertices)} vertices')
+    return vertices, faces, segment
+
+
+def _read_mesh_trimesh(path, where, field_name):
+    """:func:`read_mesh` for any format trimesh reads (``process=False``: order kept)."""
+    import trimesh
     try:
         mesh = trimesh.load(path, process=False, force='mesh')
     except Exception as e:  # trimesh raises many types on bad files
@@ -182,16 +305,14 @@ def read_mesh(path, where=None, field_name='mesh'):
                             f'{type(e).__name__}: {e}') from None
     vertices = np.asarray(getattr(mesh, 'vertices', np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(mesh, 'faces', np.zeros((0, 3))), dtype=np.int64)
-    if len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
-        raise ContractError(where, field_name, f'mesh {os.path.basename(path)} has no triangles')
-    if not np.all(np.isfinite(vertices)):
-        raise ContractError(where, field_name, f'mesh {os.path.basename(path)} has non-finite '
-                            'vertices')
     segment = None
     raw = mesh.metadata.get('_ply_raw') if hasattr(mesh, 'metadata') else None
     if raw and 'vertex' in raw:
         data = raw['vertex'].get('data')
-        if data is not None and data.dtype.names and 'segment' in data.dtype.names:
+        # binary: a structured array; ascii: a dict of columns
+        names = data.keys() if isinstance(data, dict) else getattr(data, 'dtype', None) \
+            and data.dtype.names
+        if names and 'segment' in names:
             segment = np.asarray(data['segment']).astype(np.int64).reshape(-1)
             if len(segment) != len(vertices):
                 segment = None

@@ -130,3 +130,79 @@ def test_garment_none_needs_no_measures(tmp_path):
     doc['garment'] = {'type': 'none'}
     s = load_subject(_write(tmp_path, doc))
     assert s.garment.type == 'none'
+
+
+def _ply(path, V, F, encoding, vertex_extra=(), face_extra=(), vtype='double'):
+    """Write a PLY by hand: V (n, 3), F (m, k) with optional extra (name, type, values)."""
+    import struct
+    big = encoding == 'binary_big_endian'
+    codes = {'double': 'd', 'float': 'f', 'int': 'i', 'uchar': 'B', 'ushort': 'H'}
+    vprops = [(n, vtype) for n in 'xyz'] + [(n, t) for n, t, _ in vertex_extra]
+    head = ['ply', f'format {encoding} 1.0', 'comment by test_subject',
+            f'element vertex {len(V)}'] + [f'property {t} {n}' for n, t in vprops]
+    head += [f'element face {len(F)}'] + [f'property {t} {n}' for n, t, _ in face_extra]
+    head += ['property list uchar int vertex_indices', 'end_header']
+    vcols = [V[:, 0], V[:, 1], V[:, 2]] + [np.asarray(v) for _, _, v in vertex_extra]
+    with open(path, 'wb') as f:
+        f.write(('\n'.join(head) + '\n').encode())
+        for i in range(len(V)):
+            row = [c[i] for c in vcols]
+            if encoding == 'ascii':
+                f.write((' '.join(repr(float(x)) if t in ('double', 'float') else str(int(x))
+                                  for x, (_, t) in zip(row, vprops)) + '\n').encode())
+            else:
+                fmt = ('>' if big else '<') + ''.join(codes[t] for _, t in vprops)
+                f.write(struct.pack(fmt, *row))
+        for j, face in enumerate(F):
+            extra = [v[j] for _, _, v in face_extra]
+            if encoding == 'ascii':
+                f.write((' '.join(str(int(x)) for x in extra + [len(face)] + list(face))
+                         + '\n').encode())
+            else:
+                fmt = (('>' if big else '<') + ''.join(codes[t] for _, t, _ in face_extra)
+                       + 'B' + 'i' * len(face))
+                f.write(struct.pack(fmt, *extra, len(face), *face))
+
+
+@pytest.mark.parametrize('encoding', ['binary_little_endian', 'binary_big_endian', 'ascii'])
+@pytest.mark.parametrize('vtype', ['double', 'float'])
+def test_direct_ply_reader_matches_trimesh(tmp_path, encoding, vtype):
+    from clothmocap_core.subject import read_mesh, read_ply_triangles, _read_mesh_trimesh
+    V, F = _legs()
+    rng = np.random.default_rng(3)
+    seg = rng.integers(0, 7, len(V))
+    path = str(tmp_path / 'm.ply')
+    _ply(path, V, F, encoding, vertex_extra=[('segment', 'int', seg),
+                                             ('red', 'uchar', rng.integers(0, 255, len(V)))],
+         face_extra=[('flags', 'ushort', rng.integers(0, 9, len(F)))], vtype=vtype)
+    direct = read_ply_triangles(path)
+    assert direct is not None
+    ref = _read_mesh_trimesh(path, path, 'mesh')
+    np.testing.assert_array_equal(direct[0], ref[0])
+    np.testing.assert_array_equal(direct[1], ref[1])
+    np.testing.assert_array_equal(direct[2], seg)
+    np.testing.assert_array_equal(direct[2], ref[2])
+    assert direct[0].dtype == np.float64 and direct[1].dtype == np.int64
+    np.testing.assert_allclose(read_mesh(path)[0], V, atol=1e-6 if vtype == 'float' else 0)
+
+
+def test_direct_ply_reader_leaves_polygons_and_other_layouts_to_trimesh(tmp_path):
+    from clothmocap_core.subject import read_mesh, read_ply_triangles
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1]], float)
+    quads = np.array([[0, 1, 2, 3]])
+    path = str(tmp_path / 'q.ply')
+    _ply(path, V, quads, 'binary_little_endian')
+    assert read_ply_triangles(path) is None
+    vertices, faces, segment = read_mesh(path)        # trimesh triangulates the quad
+    assert faces.shape == (2, 3) and segment is None
+    # a file cut short: no direct result, and trimesh's error names the file and field
+    _ply(path, V, np.array([[0, 1, 2], [0, 2, 4]]), 'binary_little_endian')
+    data = open(path, 'rb').read()
+    open(path, 'wb').write(data[:-6])
+    assert read_ply_triangles(path) is None
+    with pytest.raises(ContractError, match=r'q.ply: mesh: '):
+        read_mesh(path)
+    # a face index beyond the vertices is a clear error, not a crash later
+    _ply(path, V, np.array([[0, 1, 9]]), 'ascii')
+    with pytest.raises(ContractError, match='face indices outside its 5 vertices'):
+        read_mesh(path)
