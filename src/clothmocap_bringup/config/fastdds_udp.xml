@@ -23,6 +23,17 @@
 
     <participant profile_name="clothmocap_participant_udp" is_default_profile="true">
       <rtps>
+        <!-- 30 initial announcements 100 ms apart instead of 5: see fastdds.xml -->
+        <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>30</count>
+              <period>
+                <nanosec>100000000</nanosec>
+              </period>
+            </initialAnnouncements>
+          </discovery_config>
+        </builtin>
         <userTransports>
           <transport_id>clothmocap_udpv4</transport_id>
         </userTransports>
