@@ -445,6 +445,89 @@ def colour_index(image, bins):
     return lut[image[..., 0], 0] + lut[image[..., 1], 1] + lut[image[..., 2], 2]
 
 
+def _membership_counts_py(phi, index, scale, cut, fg, bg):
+    """Loop of :func:`membership_counts`: ``H`` as in :func:`_heaviside_py`, and the float64
+    sums in pixel order, as ``np.bincount`` adds its weights (the same numbers)."""
+    for i in range(phi.size):
+        v = phi[i]
+        if v >= cut:
+            h = np.float32(1.0)
+        elif v <= -cut:
+            h = np.float32(0.0)
+        else:
+            h = np.float32(0.5 * (1.0 + math.erf(v * scale)))
+        k = index[i]
+        fg[k] += np.float64(h)
+        bg[k] += np.float64(np.float32(1.0) - h)
+
+
+if numba is not None:
+    _membership_counts_fused = numba.njit(cache=True, nogil=True)(_membership_counts_py)
+else:  # pragma: no cover
+    _membership_counts_fused = None
+
+
+def membership_counts(phi, index, bins, epsilon):
+    """Return the soft colour counts of both regions (the E step of the density estimate).
+
+    ``sum_x H(Phi(x)) [I(x) in cell]`` for ``Omega_1`` and the same with ``1 - H(Phi)`` for
+    ``Omega_2``: the unnormalized histograms that :func:`smoothed_density` turns into ``p_1``
+    and ``p_2``.  One pass over the pixels (numba); without numba, :func:`heaviside` and
+    ``np.bincount``, which give the same numbers.
+
+    Parameters
+    ----------
+    phi : (h, w) float32
+    index : (h, w) int32
+        Colour cells from :func:`colour_index`.
+    bins : int
+    epsilon : float
+        Width of the regularized Heaviside.
+
+    Returns
+    -------
+    counts_fg, counts_bg : (bins**3,) float64
+    """
+    n = bins ** 3
+    if _membership_counts_fused is None:
+        h = heaviside(phi, epsilon)
+        return (np.bincount(np.ravel(index), weights=np.ravel(h).astype(np.float64),
+                            minlength=n),
+                np.bincount(np.ravel(index), weights=np.ravel(1.0 - h).astype(np.float64),
+                            minlength=n))
+    fg = np.zeros(n)
+    bg = np.zeros(n)
+    _membership_counts_fused(np.ascontiguousarray(phi, np.float32).reshape(-1),
+                             np.ascontiguousarray(index).reshape(-1),
+                             1.0 / (math.sqrt(2.0) * epsilon), 6.0 * epsilon, fg, bg)
+    return fg, bg
+
+
+def smoothed_density(hist, bins, sigma):
+    """Turn a colour histogram into a density: ``K_sigma`` smoothing, then normalization.
+
+    Parameters
+    ----------
+    hist : (bins**3,) float64
+    bins : int
+    sigma : float
+        Standard deviation of the smoothing kernel in bins (0 = none).
+
+    Returns
+    -------
+    density : (bins**3,) float32
+        Per unit RGB volume; all zeros if ``hist`` sums to zero.
+    """
+    if sigma > 0:
+        hist = gaussian_filter(hist.reshape(bins, bins, bins), sigma, mode='constant',
+                               truncate=3.0).ravel()
+    total = hist.sum()
+    if total <= 0:
+        return np.zeros(bins ** 3, np.float32)
+    cell_volume = (256.0 / bins) ** 3
+    return (hist / (total * cell_volume)).astype(np.float32)
+
+
 def region_histogram(index, weights, bins, sigma):
     """Estimate a region's colour density as a Gaussian-smoothed histogram (the paper's ``p_i``).
 
@@ -467,14 +550,7 @@ def region_histogram(index, weights, bins, sigma):
     """
     hist = np.bincount(np.ravel(index), weights=np.ravel(weights).astype(np.float64),
                        minlength=bins ** 3)
-    if sigma > 0:
-        hist = gaussian_filter(hist.reshape(bins, bins, bins), sigma, mode='constant',
-                               truncate=3.0).ravel()
-    total = hist.sum()
-    if total <= 0:
-        return np.zeros(bins ** 3, np.float32)
-    cell_volume = (256.0 / bins) ** 3
-    return (hist / (total * cell_volume)).astype(np.float32)
+    return smoothed_density(hist, bins, sigma)
 
 
 def log_region_density(density, index, uniform_floor):
@@ -598,6 +674,7 @@ def _warm_up():
         z = np.zeros((4, 4), np.float32)
         _evolve_fused(z, z, z, True, 1.0, 1.0, 0.5, 0.1, 2.0, 6.0, np.empty_like(z))
         heaviside(z, 1.0)
+        membership_counts(z, np.zeros((4, 4), np.int32), 2, 1.0)
         BackgroundModel(4, 4).observe(np.zeros((4, 4, 3), np.float32), np.ones((4, 4), bool))
         _WARM.append(True)
 
@@ -1152,9 +1229,9 @@ class Segmenter:
         hist_fg, hist_bg : (bins**3,) float32
         """
         p = self.params
-        h_phi = heaviside(phi_r, p.epsilon)
-        new_fg = region_histogram(index_r, h_phi, p.bins, p.hist_sigma)
-        new_bg = region_histogram(index_r, 1.0 - h_phi, p.bins, p.hist_sigma)
+        counts_fg, counts_bg = membership_counts(phi_r, index_r, p.bins, p.epsilon)
+        new_fg = smoothed_density(counts_fg, p.bins, p.hist_sigma)
+        new_bg = smoothed_density(counts_bg, p.bins, p.hist_sigma)
         if not fresh and hist_fg is not None and new_fg.any():
             new_fg = p.hist_blend * new_fg + (1.0 - p.hist_blend) * hist_fg
         if not fresh and hist_bg is not None and new_bg.any():

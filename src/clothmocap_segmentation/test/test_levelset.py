@@ -59,6 +59,30 @@ def test_region_histogram_is_a_density():
     assert not ls.region_histogram(idx, np.zeros(idx.shape, np.float32), 8, 1.0).any()
 
 
+@pytest.mark.parametrize('epsilon', [1.0, 0.7])
+def test_membership_counts_are_the_bincount_of_h_and_one_minus_h(epsilon):
+    # The compiled one-pass E step must give exactly the numbers of heaviside + np.bincount,
+    # so that the densities (and every mask after them) do not change.
+    rng = np.random.default_rng(2)
+    img = rng.integers(0, 256, (50, 70, 3), dtype=np.uint8)
+    idx = ls.colour_index(img, 16)
+    phi = (rng.normal(size=(50, 70)) * 5).astype(np.float32)   # inside and beyond 6 epsilon
+    phi[0, :5] = [0.0, 6 * epsilon, -6 * epsilon, 50.0, -50.0]
+    fg, bg = ls.membership_counts(phi, idx, 16, epsilon)
+    h = ls.heaviside(phi, epsilon)
+    ref_fg = np.bincount(idx.ravel(), weights=h.ravel().astype(np.float64), minlength=4096)
+    ref_bg = np.bincount(idx.ravel(), weights=(1.0 - h).ravel().astype(np.float64),
+                         minlength=4096)
+    assert np.array_equal(fg, ref_fg) and np.array_equal(bg, ref_bg)
+    np.testing.assert_array_equal(ls.smoothed_density(fg, 16, 1.0),
+                                  ls.region_histogram(idx, h, 16, 1.0))
+    # a window (non-contiguous view) of the same arrays
+    fg_w, _ = ls.membership_counts(phi[5:40, 3:60], idx[5:40, 3:60], 16, epsilon)
+    ref_w = np.bincount(idx[5:40, 3:60].ravel(),
+                        weights=h[5:40, 3:60].ravel().astype(np.float64), minlength=4096)
+    assert np.array_equal(fg_w, ref_w)
+
+
 def test_curvature_of_a_circle():
     yy, xx = np.mgrid[:101, :101]
     phi = (20.0 - np.hypot(yy - 50, xx - 50)).astype(np.float32)
