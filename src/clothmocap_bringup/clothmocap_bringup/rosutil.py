@@ -113,8 +113,9 @@ def exit_without_teardown(status):
     """Flush stdout and stderr and end the process with ``status`` at once.
 
     For the ``__main__`` of a process of the graph, after ROS is shut down and its outputs are
-    closed: the interpreter's own teardown (numba, OpenCV, the DDS libraries) took 0.2-0.5 s
-    of CPU per process, while the whole graph stops at once on two cores.
+    closed: the interpreter's own teardown (numba, OpenCV, the DDS libraries) took about 0.2 s
+    per process on the idle machine (a segmentation node exited 0.34 s after SIGINT, the
+    tracker 0.51 s, now 0.02 s), and the whole graph stops at once on two cores.
     """
     sys.stdout.flush()
     sys.stderr.flush()

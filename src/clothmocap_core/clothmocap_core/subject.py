@@ -204,7 +204,8 @@ def read_ply_triangles(path):
     if fmt not in order or [e[0] for e in elements] != ['vertex', 'face']:
         return None
     (_, n_vertices, vprops), (_, n_faces, fprops) = elements
-    if any(len(p) != 2 or p[0] not in PLY_TYPES for p in vprops):
+    if n_vertices < 0 or n_faces < 0 or any(len(p) != 2 or p[0] not in PLY_TYPES
+                                            for p in vprops):
         return None
     vnames = [p[1] for p in vprops]
     lists = [k for k, p in enumerate(fprops) if p[0] == 'list']
