@@ -22,8 +22,10 @@ import struct
 import sys
 import time
 
+from clothmocap_core.process import exit_without_teardown
+
 from . import bagio
-from .rosutil import EventWriter, exit_without_teardown, init_ros, message_class, publisher_qos
+from .rosutil import EventWriter, init_ros, message_class, publisher_qos
 
 #: Exit status when the graph did not come up within --startup-timeout.
 EXIT_STARTUP = 3

@@ -23,8 +23,10 @@ import os
 import sys
 import time
 
+from clothmocap_core.process import exit_without_teardown
+
 from . import bagio
-from .rosutil import EventWriter, exit_without_teardown, init_ros, message_class, subscription_qos
+from .rosutil import EventWriter, init_ros, message_class, subscription_qos
 
 #: Topics ``--all`` never records.
 IGNORED_TOPICS = ('/rosout', '/parameter_events')

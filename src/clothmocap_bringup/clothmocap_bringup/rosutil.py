@@ -10,7 +10,6 @@ Small rclpy helpers shared by the player, the recorder and the topic tools.
 
 import importlib
 import json
-import os
 import signal
 import sys
 import threading
@@ -107,19 +106,6 @@ def init_ros(args=None):
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
-
-
-def exit_without_teardown(status):
-    """Flush stdout and stderr and end the process with ``status`` at once.
-
-    For the ``__main__`` of a process of the graph, after ROS is shut down and its outputs are
-    closed: the interpreter's own teardown (numba, OpenCV, the DDS libraries) took about 0.2 s
-    per process on the idle machine (a segmentation node exited 0.34 s after SIGINT, the
-    tracker 0.51 s, now 0.02 s), and the whole graph stops at once on two cores.
-    """
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(int(status or 0))
 
 
 def subscription_qos(node, topic, depth=100, reliable=None, latched=True):

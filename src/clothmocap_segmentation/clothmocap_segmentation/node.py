@@ -12,8 +12,6 @@ messages, declares parameters and calls the core.
 """
 
 import dataclasses
-import os
-import sys
 
 import cv2
 import numpy as np
@@ -26,6 +24,7 @@ from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, Rel
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Image
 
+from clothmocap_core.process import exit_without_teardown
 from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
 
 #: Channels of the supported image encodings.
@@ -337,9 +336,4 @@ def main(args=None):
 
 if __name__ == '__main__':
     main()
-    # Started with ``python -m`` (as ``clothmocap run`` starts it): ROS is shut down cleanly
-    # by now; skip the interpreter's teardown of numba, OpenCV and the DDS libraries (0.2 s
-    # of CPU per node, while the whole graph stops at once on two cores).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    exit_without_teardown()   # (``clothmocap run`` starts it so)

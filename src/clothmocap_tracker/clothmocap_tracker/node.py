@@ -23,8 +23,6 @@ recorded pose as ``initial_root_pose`` / ``initial_joint_angles`` and its frame 
 says so (outcome REINITIALIZED).
 """
 
-import os
-import sys
 import time
 
 from clothmocap_msgs.msg import ClothMesh, TrackingStatus
@@ -43,6 +41,7 @@ from visualization_msgs.msg import Marker
 
 from clothmocap_core import kinematics as kin
 from clothmocap_core.errors import ContractError
+from clothmocap_core.process import exit_without_teardown
 from clothmocap_core.rig import load_rig
 from clothmocap_core.sequence import image_to_array
 from clothmocap_core.subject import load_subject
@@ -492,9 +491,4 @@ def main(args=None):
 
 if __name__ == '__main__':
     main()
-    # Started with ``python -m`` (as ``clothmocap run`` starts it): ROS is shut down cleanly
-    # by now; skip the interpreter's teardown of numba, OpenCV and the DDS libraries (0.2 s
-    # of CPU per node, while the whole graph stops at once on two cores).
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    exit_without_teardown()   # (``clothmocap run`` starts it so)
