@@ -280,7 +280,7 @@ class Player:
             if first is None or (self.loop and passes >= self.loop):
                 return
 
-    def _lockstep_frame(self, frame, delta, upcoming=None):
+    def _lockstep_frame(self, frame, delta, upcoming):
         """
         Publish one frame and wait for its status; return the next frame, read meanwhile.
 
@@ -292,7 +292,7 @@ class Player:
         frame : bagio.Frame
         delta : int
             Stamp shift of this pass, ns.
-        upcoming : iterator of (frame, delta, pass number) or None
+        upcoming : iterator of (frame, delta, pass number)
             The frames still to play: the next one is read from the bag while the graph works
             on this one (reading four 640x480 images takes about 4 ms, otherwise spent
             between the status and the next frame).
@@ -300,12 +300,12 @@ class Player:
         Returns
         -------
         (frame, delta, pass number) or None
-            The next item of ``upcoming`` (None at its end or without it).
+            The next item of ``upcoming`` (None at its end).
         """
         stamp = self._publish(frame, delta)
         index = self.frames_published - 1
         self.events('published', index=index, stamp=stamp, t=time.time())
-        following = next(upcoming, None) if upcoming is not None else None
+        following = next(upcoming, None)
         self._await_status(frame, delta, stamp, index)
         return following
 
