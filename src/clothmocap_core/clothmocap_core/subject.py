@@ -204,18 +204,18 @@ def read_ply_triangles(path):
     if fmt not in order or [e[0] for e in elements] != ['vertex', 'face']:
         return None
     (_, n_vertices, vprops), (_, n_faces, fprops) = elements
-    if n_vertices < 0 or n_faces < 0 or any(len(p) != 2 or p[0] not in PLY_TYPES
-                                            for p in vprops):
-        return None
-    vnames = [p[1] for p in vprops]
     lists = [k for k, p in enumerate(fprops) if p[0] == 'list']
-    if not {'x', 'y', 'z'} <= set(vnames) or len(lists) != 1:
+    if n_vertices < 0 or n_faces < 0 or len(lists) != 1:
         return None
     li = lists[0]
-    if (len(fprops[li]) != 4 or fprops[li][3] not in ('vertex_indices', 'vertex_index')
-            or fprops[li][1] not in PLY_TYPES or fprops[li][2] not in PLY_TYPES
-            or any(len(p) != 2 or p[0] not in PLY_TYPES for k, p in enumerate(fprops)
-                   if k != li)):
+    # every other property a known scalar type; the list of vertex indices with known types
+    scalars = vprops + fprops[:li] + fprops[li + 1:]
+    if (any(len(p) != 2 or p[0] not in PLY_TYPES for p in scalars)
+            or len(fprops[li]) != 4 or fprops[li][3] not in ('vertex_indices', 'vertex_index')
+            or fprops[li][1] not in PLY_TYPES or fprops[li][2] not in PLY_TYPES):
+        return None
+    vnames = [p[1] for p in vprops]
+    if not {'x', 'y', 'z'} <= set(vnames):
         return None
     e = order[fmt]
     if e is None:
