@@ -32,6 +32,9 @@ The module is pure numpy/OpenCV/scipy and has no ROS dependency.
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
 import math
+import os
+import sys
+import threading
 import time
 
 import cv2
@@ -155,6 +158,13 @@ class LevelSetParams:
         after :meth:`Segmenter.segment` has returned its mask (about 40 % of the call); the
         next call waits for it, so the results are the same as without.  The caller's next
         work (publishing the silhouette, the tracker's registration) overlaps with it.
+    update_niceness : int
+        Niceness (Linux, 0-19) of the worker thread of ``deferred_update``: the update then
+        yields the cores to the segmentations running beside it (the other cameras' nodes on
+        the same machine) and runs while they wait (the tracker's registration); the results
+        are the same.  0 = the caller's priority.  An unprivileged process cannot raise the
+        priority again, so under CPU load from other programs a niced update finishes later
+        and the next frame waits for it: set 0 on a machine shared with busy programs.
     """
 
     scale: float = 1.0
@@ -195,6 +205,7 @@ class LevelSetParams:
     match_sigma: float = 12.0
     background_memory: float = 0.0
     deferred_update: bool = True
+    update_niceness: int = 10
 
     _RANGES = {
         'scale': (0.1, 1.0), 'iterations': (0, 1000), 'first_iterations': (0, 5000),
@@ -209,6 +220,7 @@ class LevelSetParams:
         'fault_fraction': (0.0, 1.0), 'track_reach': (1.0, 200.0), 'background_every': (1, 100),
         'shadow_min': (0.0, 1.0), 'stable_frames': (1.0, 1e6), 'outside_frames': (1.0, 1e6),
         'match_sigma': (1.0, 128.0), 'background_memory': (0.0, 1e6),
+        'update_niceness': (0, 19),
     }
 
     def __post_init__(self):
@@ -1055,6 +1067,29 @@ class BackgroundModel:
 # Stateful segmenter
 # ---------------------------------------------------------------------------------------------
 
+def lower_thread_priority(niceness):
+    """Add ``niceness`` to the calling thread's nice value (Linux; elsewhere nothing).
+
+    Linux schedules threads individually and ``setpriority(PRIO_PROCESS, tid, ...)`` changes
+    only the thread ``tid``; on other systems the call would renice the whole process, so it is
+    not made.  Failure (e.g. a seccomp sandbox) is ignored: the priority is only a preference.
+
+    Returns
+    -------
+    bool
+        Whether the nice value was changed.
+    """
+    if niceness <= 0 or not sys.platform.startswith('linux'):
+        return False
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid)
+                                                 + int(niceness), 19))
+    except OSError:
+        return False
+    return True
+
+
 class Segmenter:
     """Segment the person in successive frames of one static camera.
 
@@ -1090,6 +1125,7 @@ class Segmenter:
         self.last_update_ms = 0.0
         self._pending = None
         self._executor = None
+        self._executor_niceness = None
         self.reset()
 
     def wait(self):
@@ -1359,8 +1395,14 @@ class Segmenter:
         self.last_faulted = faulted
         update = (phi_out, work_f, phi0, gain, faulted, hist_fg, hist_bg, p)
         if p.deferred_update:
+            if self._executor is not None and self._executor_niceness != p.update_niceness:
+                self._executor.shutdown(wait=True)      # idle: wait() ran at the start
+                self._executor = None
             if self._executor is None:
-                self._executor = ThreadPoolExecutor(1, thread_name_prefix='levelset-update')
+                self._executor = ThreadPoolExecutor(1, thread_name_prefix='levelset-update',
+                                                    initializer=lower_thread_priority,
+                                                    initargs=(p.update_niceness,))
+                self._executor_niceness = p.update_niceness
             self._pending = self._executor.submit(self._update_state, *update)
         else:
             self._update_state(*update)

@@ -45,6 +45,8 @@ LEVELSET_PARAMETERS = {
     'background_online': 'learn the background model online from background pixels',
     'shadow_min': 'darkest shadow (factor of the background colour) taken as background '
                   'outside the shape prior (1: none)',
+    'update_niceness': 'niceness of the thread that learns from a frame after its silhouette is '
+                       'out (the other cameras\' segmentations go first; 0 = same priority)',
 }
 
 _LEVELSET_RESTART = {'scale'}

@@ -1,6 +1,9 @@
 """Tests of the level-set core on small synthetic images (no ROS)."""
 
 import math
+import os
+import sys
+import threading
 import time
 
 import numpy as np
@@ -238,6 +241,27 @@ def test_deferred_state_update_gives_the_same_masks():
     assert np.array_equal(now.background.mode_count, later.background.mode_count)
     assert np.array_equal(now.background.mean, later.background.mean)
     assert later.background.known.any() and later.frames == now.frames == len(frames)
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='per-thread nice is Linux')
+def test_deferred_update_thread_runs_at_the_given_niceness():
+    """Only the update's worker thread is niced (the segmentation itself keeps its priority)."""
+    def nice():
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    base = nice()
+    frames, _, priors = syn.sequence(n_frames=3, standing=2, seed=2)
+    for niceness in (0, 7):
+        seg = ls.Segmenter(640, 480, ls.LevelSetParams(update_niceness=niceness))
+        seg.segment(frames[0], priors[0])
+        seg.wait()
+        assert seg._executor.submit(nice).result() == min(base + niceness, 19)
+        seg.params = ls.LevelSetParams(update_niceness=3)    # a new value: a new thread
+        seg.segment(frames[1], priors[1])
+        assert seg._executor.submit(nice).result() == min(base + 3, 19)
+    assert nice() == base
+    with pytest.raises(ValueError, match='update_niceness'):
+        ls.LevelSetParams(update_niceness=20)
 
 
 # -- the online background model ------------------------------------------------------------
