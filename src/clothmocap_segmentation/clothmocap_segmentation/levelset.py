@@ -485,7 +485,7 @@ def membership_counts(phi, index, bins, epsilon):
     ``sum_x H(Phi(x)) [I(x) in cell]`` for ``Omega_1`` and the same with ``1 - H(Phi)`` for
     ``Omega_2``: the unnormalized histograms that :func:`smoothed_density` turns into ``p_1``
     and ``p_2``.  One pass over the pixels (numba); without numba, :func:`heaviside` and
-    ``np.bincount``, which give the same numbers.
+    :func:`colour_counts`, which give the same numbers.
 
     Parameters
     ----------
@@ -500,19 +500,25 @@ def membership_counts(phi, index, bins, epsilon):
     -------
     counts_fg, counts_bg : (bins**3,) float64
     """
-    n = bins ** 3
     if _membership_counts_fused is None:
         h = heaviside(phi, epsilon)
-        return (np.bincount(np.ravel(index), weights=np.ravel(h).astype(np.float64),
-                            minlength=n),
-                np.bincount(np.ravel(index), weights=np.ravel(1.0 - h).astype(np.float64),
-                            minlength=n))
-    fg = np.zeros(n)
-    bg = np.zeros(n)
+        return colour_counts(index, h, bins), colour_counts(index, 1.0 - h, bins)
+    fg = np.zeros(bins ** 3)
+    bg = np.zeros(bins ** 3)
     _membership_counts_fused(np.ascontiguousarray(phi, np.float32).reshape(-1),
                              np.ascontiguousarray(index).reshape(-1),
                              1.0 / (math.sqrt(2.0) * epsilon), 6.0 * epsilon, fg, bg)
     return fg, bg
+
+
+def colour_counts(index, weights, bins):
+    """Return the weighted count of pixels per colour cell, ``(bins**3,)`` float64.
+
+    ``index`` and ``weights`` of the same shape (cells from :func:`colour_index`, weights e.g.
+    ``H(Phi)``), summed in pixel order as float64.
+    """
+    return np.bincount(np.ravel(index), weights=np.ravel(weights).astype(np.float64),
+                       minlength=bins ** 3)
 
 
 def smoothed_density(hist, bins, sigma):
@@ -560,9 +566,7 @@ def region_histogram(index, weights, bins, sigma):
         Density per unit RGB volume (integrates to 1 over [0, 256)^3); all zeros if the weights
         sum to zero.
     """
-    hist = np.bincount(np.ravel(index), weights=np.ravel(weights).astype(np.float64),
-                       minlength=bins ** 3)
-    return smoothed_density(hist, bins, sigma)
+    return smoothed_density(colour_counts(index, weights, bins), bins, sigma)
 
 
 def log_region_density(density, index, uniform_floor):
