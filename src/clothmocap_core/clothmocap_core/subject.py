@@ -311,8 +311,10 @@ def _read_mesh_trimesh(path, where, field_name):
     if raw and 'vertex' in raw:
         data = raw['vertex'].get('data')
         # binary: a structured array; ascii: a dict of columns
-        names = data.keys() if isinstance(data, dict) else getattr(data, 'dtype', None) \
-            and data.dtype.names
+        if isinstance(data, dict):
+            names = data.keys()
+        else:
+            names = getattr(getattr(data, 'dtype', None), 'names', None)
         if names and 'segment' in names:
             segment = np.asarray(data['segment']).astype(np.int64).reshape(-1)
             if len(segment) != len(vertices):
