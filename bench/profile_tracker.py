@@ -43,7 +43,7 @@ STAGES = (
     ('image contour', tracker, 'image_contour'),
     ('project: rasterize', projection, 'rasterize'),
     ('project: contour lift', None, 'project_model'),
-    ('correspondences', tracker, 'camera_correspondences'),
+    ('camera step (project + pairs)', tracker, 'camera_step'),
     ('pose: world_joint_axes', pose, 'world_joint_axes'),
     ('pose: normal_equations', pose, 'normal_equations'),
     ('pose: floor_terms', pose, 'floor_terms'),

@@ -115,6 +115,28 @@ def _bounds_py(uv, depth, lo, hi):
 _bounds = numba.njit(cache=True, nogil=True)(_bounds_py) if numba is not None else _bounds_py
 
 
+def _window_py(uv, depth, width, height, margin, out):
+    # model_window's window into out (4,) int64; False if it is empty.
+    lo = np.empty(2)
+    hi = np.empty(2)
+    if not _bounds(uv, depth, lo, hi):
+        return False
+    if lo[0] > width - 1 or lo[1] > height - 1 or hi[0] < 0 or hi[1] < 0:
+        return False    # entirely beside the image
+    # Clipped before the conversion (a vertex near the camera plane projects far away).
+    x_lo = max(int(np.floor(min(max(lo[0], -1.0), float(width)))) - margin, 0)
+    y_lo = max(int(np.floor(min(max(lo[1], -1.0), float(height)))) - margin, 0)
+    x_hi = min(int(np.ceil(min(max(hi[0], -1.0), float(width)))) + 1 + margin, width)
+    y_hi = min(int(np.ceil(min(max(hi[1], -1.0), float(height)))) + 1 + margin, height)
+    if x_lo >= x_hi or y_lo >= y_hi:
+        return False    # an image without pixels
+    out[0], out[1], out[2], out[3] = x_lo, y_lo, x_hi, y_hi
+    return True
+
+
+_window = numba.njit(cache=True, nogil=True)(_window_py) if numba is not None else _window_py
+
+
 def model_window(uv, depth, width, height, margin=1):
     """Return the pixel window that can hold a projected mesh, or None if it is empty.
 
@@ -138,21 +160,10 @@ def model_window(uv, depth, width, height, margin=1):
     """
     uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2)
     depth = np.ascontiguousarray(depth, dtype=np.float64).reshape(-1)
-    lo = np.empty(2)
-    hi = np.empty(2)
-    if not _bounds(uv, depth, lo, hi):
+    out = np.empty(4, np.int64)
+    if not _window(uv, depth, int(width), int(height), int(margin), out):
         return None
-    size = np.array([width, height], dtype=np.float64)
-    if (lo > size - 1).any() or (hi < 0).any():
-        return None    # entirely beside the image
-    # Clipped before the conversion (a vertex near the camera plane projects far away).
-    lo = np.floor(np.clip(lo, -1.0, size)).astype(np.int64) - margin
-    hi = np.ceil(np.clip(hi, -1.0, size)).astype(np.int64) + 1 + margin
-    x_lo, y_lo = max(int(lo[0]), 0), max(int(lo[1]), 0)
-    x_hi, y_hi = min(int(hi[0]), int(width)), min(int(hi[1]), int(height))
-    if x_lo >= x_hi or y_lo >= y_hi:
-        return None    # an image without pixels
-    return x_lo, y_lo, x_hi, y_hi
+    return tuple(int(v) for v in out)
 
 
 def rasterize_window(uv, depth, faces, window):

@@ -4,7 +4,9 @@ Each correspondence pairs a 3D model point ``X`` (from a model contour pixel, se
 :mod:`.projection`) with the 3D Pluecker line ``L = (n, m)`` back-projected from an image contour
 pixel.  Both directions are used: model contour -> nearest image contour pixel (pulls the model
 onto the silhouette boundary) and image contour -> nearest model contour pixel (pulls limbs into
-image regions the model misses).
+image regions the model misses).  The nearest contour pixels are found in a bucket grid
+(:class:`ContourGrid`), so that one camera's whole step, projection to pairs, is one compiled
+call that releases the GIL (:func:`camera_step`).
 """
 
 from dataclasses import dataclass
@@ -12,9 +14,11 @@ from dataclasses import dataclass
 import cv2
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
+from .projection import (ModelView, _model_view, contour_normals, contour_pixels,
+                         model_view_arrays, to_full)
 
-from .projection import contour_normals, contour_pixels, to_full
+#: Cell size of :class:`ContourGrid`, working-resolution pixels.
+GRID_CELL = 8
 
 
 @dataclass
@@ -35,7 +39,7 @@ class ImageContour:
         across the contour).
     normal : (k, 2) float64
         Outward unit contour normals in the image.
-    tree : scipy.spatial.cKDTree or None
+    grid : ContourGrid or None
         Over ``xy`` (None if the contour is empty).
     """
 
@@ -45,7 +49,115 @@ class ImageContour:
     m: np.ndarray
     a: np.ndarray
     normal: np.ndarray
-    tree: object
+    grid: object
+
+
+class ContourGrid:
+    """Exact nearest-pixel queries over a set of contour pixels, by a bucket grid.
+
+    The pixels are sorted into square cells of ``cell`` px; a query visits the cells ring by
+    ring around its own and stops once no unvisited cell can hold a nearer pixel (of equal
+    distances the lowest index wins).  The compiled kernels (:func:`_grid_build`,
+    :func:`_grid_query`) run without the GIL.
+
+    Parameters
+    ----------
+    xy : (k, 2) int
+        Pixel coordinates, k >= 1.
+    cell : int
+    """
+
+    def __init__(self, xy, cell=GRID_CELL):
+        self.xy = np.ascontiguousarray(xy, dtype=np.int64).reshape(-1, 2)
+        self.meta, self.start, self.order = _grid_build(self.xy, int(cell))
+
+    def query(self, points, max_distance=np.inf):
+        """Return the distance to and the index of the nearest pixel of each point.
+
+        Parameters
+        ----------
+        points : (q, 2) int or float
+        max_distance : float
+            Points with no pixel this near get distance ``inf`` and index -1 (faster).
+
+        Returns
+        -------
+        distance : (q,) float64
+        index : (q,) int64
+        """
+        q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        return _grid_query(q, self.xy, self.meta, self.start, self.order, float(max_distance))
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_build(xy, cell):
+    """Sort pixels ``xy`` (k, 2) into cells of ``cell`` px.
+
+    Returns
+    -------
+    meta : (5,) int64
+        ``x0, y0, ncx, ncy, cell``: the grid's origin, size in cells and cell size.
+    start : (ncx * ncy + 1,) int64
+        Cell ``c`` holds ``order[start[c]:start[c + 1]]``.
+    order : (k,) int64
+    """
+    k = xy.shape[0]
+    x0, y0, x1, y1 = xy[0, 0], xy[0, 1], xy[0, 0], xy[0, 1]
+    for i in range(k):
+        x0, x1 = min(x0, xy[i, 0]), max(x1, xy[i, 0])
+        y0, y1 = min(y0, xy[i, 1]), max(y1, xy[i, 1])
+    ncx = (x1 - x0) // cell + 1
+    ncy = (y1 - y0) // cell + 1
+    start = np.zeros(ncx * ncy + 1, np.int64)
+    for i in range(k):
+        start[((xy[i, 1] - y0) // cell) * ncx + (xy[i, 0] - x0) // cell + 1] += 1
+    for c in range(ncx * ncy):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(k, np.int64)
+    for i in range(k):
+        c = ((xy[i, 1] - y0) // cell) * ncx + (xy[i, 0] - x0) // cell
+        order[fill[c]] = i
+        fill[c] += 1
+    meta = np.empty(5, np.int64)
+    meta[0], meta[1], meta[2], meta[3], meta[4] = x0, y0, ncx, ncy, cell
+    return meta, start, order
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_query(q, xy, meta, start, order, max_d):
+    """Nearest pixel of ``xy`` to each point ``q`` (see ContourGrid.query)."""
+    x0, y0, ncx, ncy, cell = meta[0], meta[1], meta[2], meta[3], meta[4]
+    nq = q.shape[0]
+    dist = np.full(nq, np.inf)
+    index = np.full(nq, -1, np.int64)
+    for r in range(nq):
+        qx, qy = q[r, 0], q[r, 1]
+        cx = int(np.floor((qx - x0) / cell))
+        cy = int(np.floor((qy - y0) / cell))
+        ring_max = max(abs(cx), abs(cx - (ncx - 1)), abs(cy), abs(cy - (ncy - 1)))
+        best, bi = np.inf, -1
+        for ring in range(ring_max + 1):
+            for gy in range(max(cy - ring, 0), min(cy + ring, ncy - 1) + 1):
+                # The ring's cells: whole rows at its top and bottom, two cells between.
+                step = 1 if gy == cy - ring or gy == cy + ring else max(2 * ring, 1)
+                for gx in range(cx - ring, cx + ring + 1, step):
+                    if gx < 0 or gx >= ncx:
+                        continue
+                    c = gy * ncx + gx
+                    for s in range(start[c], start[c + 1]):
+                        i = order[s]
+                        dx, dy = xy[i, 0] - qx, xy[i, 1] - qy
+                        d2 = dx * dx + dy * dy
+                        if d2 < best or (d2 == best and i < bi):
+                            best, bi = d2, i
+            # Every unvisited cell is more than ring * cell px away.
+            reach = float(ring * cell)
+            if best <= reach * reach or reach > max_d:
+                break
+        if bi >= 0 and np.sqrt(best) <= max_d:
+            dist[r], index[r] = np.sqrt(best), bi
+    return dist, index
 
 
 @dataclass
@@ -115,7 +227,7 @@ def image_contour(camera, mask, scale):
     n2, _ = camera.pluecker_lines(full + u)
     a = n2 - n * np.sum(n2 * n, axis=1, keepdims=True)
     a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
-    return ImageContour(small, xy, n, m, a, u, cKDTree(xy))
+    return ImageContour(small, xy, n, m, a, u, ContourGrid(xy))
 
 
 def camera_correspondences(view, contour, camera_index, both_directions=True, max_px=40.0,
@@ -141,24 +253,85 @@ def camera_correspondences(view, contour, camera_index, both_directions=True, ma
     -------
     Correspondences
     """
-    if contour.tree is None or len(view.contour) == 0:
+    if contour.grid is None or len(view.contour) == 0:
         return _concat([])
-    step = max(int(step), 1)
-    d1, i1 = contour.tree.query(view.contour[::step])
-    if both_directions:
-        d2, j2 = cKDTree(view.contour).query(contour.xy[::step])
-    else:
-        d2, j2 = np.zeros(0), np.zeros(0, np.int64)
     use_normal = view.normal is not None and min_cos > -1.0
     mnormal = view.normal if use_normal else np.zeros((len(view.contour), 2))
-    out = _pairs(d1, i1.astype(np.int64), d2, j2.astype(np.int64),
-                 np.ascontiguousarray(view.points, dtype=np.float64),
-                 np.ascontiguousarray(view.segment, dtype=np.int64),
-                 np.ascontiguousarray(mnormal, dtype=np.float64),
-                 np.ascontiguousarray(contour.normal, dtype=np.float64),
-                 contour.n, contour.m, contour.a, float(max_px), float(min_cos), use_normal,
-                 step, int(camera_index))
+    out = _view_pairs(np.ascontiguousarray(view.contour, dtype=np.int64),
+                      np.ascontiguousarray(view.points, dtype=np.float64),
+                      np.ascontiguousarray(view.segment, dtype=np.int64),
+                      np.ascontiguousarray(mnormal, dtype=np.float64),
+                      *_contour_arrays(contour), bool(both_directions), float(max_px),
+                      float(min_cos), use_normal, max(int(step), 1), int(camera_index))
     return Correspondences(*out)
+
+
+def camera_step(camera, vertices, faces, vertex_segment, scale, contour, camera_index,
+                both_directions=True, max_px=40.0, step=1, min_cos=0.3):
+    """Project the model into one camera and pair it with the image contour, in one call.
+
+    ``project_model(...)`` followed by ``camera_correspondences(...)`` (the same results),
+    as a single compiled call that releases the GIL: the registration runs the cameras on
+    threads with it.
+
+    Parameters
+    ----------
+    camera, vertices, faces, vertex_segment, scale
+        As :func:`clothmocap_tracker.projection.project_model`.
+    contour, camera_index, both_directions, max_px, step, min_cos
+        As :func:`camera_correspondences`.
+
+    Returns
+    -------
+    view : projection.ModelView
+    pairs : Correspondences
+    """
+    args = model_view_arrays(camera, vertices, faces, vertex_segment, scale)
+    if contour.grid is None:
+        return ModelView(*_model_view(*args)), _concat([])
+    out = _camera_step(args, _contour_arrays(contour), bool(both_directions), float(max_px),
+                       float(min_cos), min_cos > -1.0, max(int(step), 1), int(camera_index))
+    return ModelView(*out[:5]), Correspondences(*out[5:])
+
+
+def _contour_arrays(contour):
+    """The arrays of an ImageContour (non-empty) that the pairing kernels take."""
+    g = contour.grid
+    return (g.xy, np.ascontiguousarray(contour.normal, dtype=np.float64), contour.n, contour.m,
+            contour.a, g.meta, g.start, g.order)
+
+
+@numba.njit(cache=True, nogil=True)
+def _camera_step(view_args, contour_args, both, max_px, min_cos, use_normal, step, camera):
+    """camera_step's kernel: _model_view, then _view_pairs (model view fields, then pairs)."""
+    X, R, t, K, D, scale, faces, vseg, width, height, g = view_args
+    mask, xy, points, segment, normal = _model_view(X, R, t, K, D, scale, faces, vseg, width,
+                                                    height, g)
+    ixy, inormal, n, m, a, meta, start, order = contour_args
+    if xy.shape[0] == 0:
+        z3 = np.zeros((0, 3))
+        e = np.zeros(0, np.int64)
+        return (mask, xy, points, segment, normal, z3, e, z3, z3, z3, np.zeros(0), e,
+                np.zeros(0))
+    P, S, N, Mo, A, W, C, Dp = _view_pairs(xy, points, segment, normal, ixy, inormal, n, m,
+                                           a, meta, start, order, both, max_px, min_cos,
+                                           use_normal, step, camera)
+    return mask, xy, points, segment, normal, P, S, N, Mo, A, W, C, Dp
+
+
+@numba.njit(cache=True, nogil=True)
+def _view_pairs(mxy, mpoints, mseg, mnormal, ixy, inormal, n, m, a, meta, start, order, both,
+                max_px, min_cos, use_normal, step, camera):
+    """Nearest contour pixels in both directions, then :func:`_pairs`."""
+    d1, i1 = _grid_query(mxy[::step].astype(np.float64), ixy, meta, start, order, max_px)
+    if both:
+        meta2, start2, order2 = _grid_build(mxy, GRID_CELL)
+        d2, j2 = _grid_query(ixy[::step].astype(np.float64), mxy, meta2, start2, order2,
+                             max_px)
+    else:
+        d2, j2 = np.zeros(0), np.zeros(0, np.int64)
+    return _pairs(d1, i1, d2, j2, mpoints, mseg, mnormal, inormal, n, m, a, max_px, min_cos,
+                  use_normal, step, camera)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -238,9 +411,9 @@ def model_residual_px(view, contour, scale):
 
     NaN if either contour is empty.
     """
-    if contour.tree is None or len(view.contour) == 0:
+    if contour.grid is None or len(view.contour) == 0:
         return float('nan')
-    d, _ = contour.tree.query(view.contour)
+    d, _ = contour.grid.query(view.contour)
     return float(d.mean() / scale)
 
 

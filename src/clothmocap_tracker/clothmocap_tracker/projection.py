@@ -13,9 +13,11 @@ import cv2
 import numba
 import numpy as np
 
-from clothmocap_core.raster import model_window, rasterize, rasterize_window
+from clothmocap_core.raster import _raster, _window, rasterize
 
 _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+#: The Gaussian of :func:`contour_normals` (sigma 1.5 px: 13 taps, as ``cv2.GaussianBlur``).
+_GAUSS_1_5 = cv2.getGaussianKernel(13, 1.5, cv2.CV_32F).ravel().astype(np.float32)
 
 
 @dataclass
@@ -94,21 +96,78 @@ def contour_normals(mask, xy, sigma=1.5):
     Returns
     -------
     (k, 2) float64
-        ``-grad(blur(mask))`` normalized (zero where the gradient vanishes).
+        ``-grad(blur(mask))`` normalized (zero where the gradient vanishes): the mask's
+        Gaussian blur (``cv2.GaussianBlur``'s kernel and border) in the box of the contour
+        grown by 6 px, differentiated by the 3x3 Sobel operator.
     """
-    if len(xy) == 0:
-        return np.zeros((0, 2))
-    x0, y0 = xy.min(axis=0) - 6
-    x1, y1 = xy.max(axis=0) + 7
-    x0, y0 = max(int(x0), 0), max(int(y0), 0)
-    crop = mask[y0:y1, x0:x1].astype(np.float32)
-    blur = cv2.GaussianBlur(crop, (0, 0), sigma)
-    yy, xx = xy[:, 1] - y0, xy[:, 0] - x0
-    gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)[yy, xx]
-    gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)[yy, xx]
-    u = -np.stack([gx, gy], axis=1).astype(np.float64)
-    norm = np.linalg.norm(u, axis=1, keepdims=True)
-    return np.where(norm > 1e-9, u / np.maximum(norm, 1e-9), 0.0)
+    xy = np.ascontiguousarray(xy, dtype=np.int64).reshape(-1, 2)
+    if abs(sigma - 1.5) < 1e-12:
+        g = _GAUSS_1_5
+    else:
+        ksize = int(round(sigma * 8 + 1)) | 1
+        g = cv2.getGaussianKernel(ksize, sigma, cv2.CV_32F).ravel().astype(np.float32)
+    return _normals(np.ascontiguousarray(mask, dtype=np.uint8), xy, g)
+
+
+@numba.njit(cache=True, nogil=True)
+def _reflect101(i, n):
+    """Index ``i`` reflected into ``[0, n)`` without repeating the edge (BORDER_REFLECT_101)."""
+    if n == 1:
+        return 0
+    while i < 0 or i >= n:
+        if i < 0:
+            i = -i
+        if i >= n:
+            i = 2 * n - 2 - i
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _normals(mask, xy, g):
+    """contour_normals' arithmetic: blur of the contour's box (grown by 6 px), Sobel at xy."""
+    k = xy.shape[0]
+    out = np.zeros((k, 2))
+    if k == 0:
+        return out
+    H, W = mask.shape
+    x0, y0 = xy[0, 0], xy[0, 1]
+    x1, y1 = x0, y0
+    for i in range(k):
+        x0, x1 = min(x0, xy[i, 0]), max(x1, xy[i, 0])
+        y0, y1 = min(y0, xy[i, 1]), max(y1, xy[i, 1])
+    x0, y0 = max(x0 - 6, 0), max(y0 - 6, 0)
+    x1, y1 = min(x1 + 7, W), min(y1 + 7, H)
+    ch, cw = y1 - y0, x1 - x0
+    r = g.shape[0] // 2
+    rows = np.zeros((ch, cw), np.float32)
+    for y in range(ch):
+        for x in range(cw):
+            acc = np.float32(0.0)
+            for j in range(-r, r + 1):
+                v = mask[y0 + y, x0 + _reflect101(x + j, cw)]
+                if v != 0:
+                    acc += g[j + r] * np.float32(v)
+            rows[y, x] = acc
+    blur = np.zeros((ch, cw), np.float32)
+    for y in range(ch):
+        for j in range(-r, r + 1):
+            yy = _reflect101(y + j, ch)
+            gj = g[j + r]
+            for x in range(cw):
+                blur[y, x] += gj * rows[yy, x]
+    for i in range(k):
+        x, y = xy[i, 0] - x0, xy[i, 1] - y0
+        xm, xp = _reflect101(x - 1, cw), _reflect101(x + 1, cw)
+        ym, yp = _reflect101(y - 1, ch), _reflect101(y + 1, ch)
+        gx = ((blur[ym, xp] - blur[ym, xm]) + 2.0 * (blur[y, xp] - blur[y, xm])
+              + (blur[yp, xp] - blur[yp, xm]))
+        gy = ((blur[yp, xm] - blur[ym, xm]) + 2.0 * (blur[yp, x] - blur[ym, x])
+              + (blur[yp, xp] - blur[ym, xp]))
+        ux, uy = -float(gx), -float(gy)
+        norm = np.sqrt(ux * ux + uy * uy)
+        if norm > 1e-9:
+            out[i, 0], out[i, 1] = ux / norm, uy / norm
+    return out
 
 
 def project_working(camera, vertices, scale):
@@ -221,14 +280,64 @@ def _lift_contour(mask, tri, x_lo, y_lo, uv, depth, faces, V, vseg, xy, points, 
     return k
 
 
-def _without_contour(mask):
-    """Return a ModelView of ``mask`` with an empty contour."""
-    empty = np.zeros((0, 2), np.int64)
-    return ModelView(mask, empty, np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)))
+@numba.njit(cache=True, nogil=True)
+def _model_view(X, R, t, K, D, scale, faces, vseg, width, height, g):
+    """project_model's whole arithmetic in one call (projection, window, z-buffer, contour).
+
+    Returns
+    -------
+    mask, contour, points, segment, normal
+        The fields of :class:`ModelView`.
+    """
+    n = X.shape[0]
+    uv = np.empty((n, 2))
+    depth = np.empty(n)
+    _project_points(X, R, t, K, D, scale, uv, depth)
+    mask = np.zeros((height, width), np.uint8)
+    window = np.empty(4, np.int64)
+    if not _window(uv, depth, width, height, 1, window):
+        return (mask, np.zeros((0, 2), np.int64), np.zeros((0, 3)), np.zeros(0, np.int64),
+                np.zeros((0, 2)))
+    # The z-buffer and the contour scan cover the model's window only (the same pixels).
+    x_lo, y_lo, x_hi, y_hi = window[0], window[1], window[2], window[3]
+    win = np.zeros((y_hi - y_lo, x_hi - x_lo), np.uint8)
+    zbuf = np.full((y_hi - y_lo, x_hi - x_lo), np.inf)
+    tri = np.full((y_hi - y_lo, x_hi - x_lo), -1, np.int64)
+    _raster(uv, depth, faces, x_lo, y_lo, x_hi, y_hi, zbuf, tri, win)
+    n_max = 0
+    for y in range(y_hi - y_lo):
+        for x in range(x_hi - x_lo):
+            if win[y, x] != 0:
+                mask[y + y_lo, x + x_lo] = 255
+                n_max += 1
+    # Every contour pixel has an outside 4-neighbour: at most one per pixel on the
+    # boundary of the filled region, bounded by the number of filled pixels.
+    xy = np.empty((n_max, 2), np.int64)
+    points = np.empty((n_max, 3))
+    segment = np.empty(n_max, np.int64)
+    k = _lift_contour(win, tri, x_lo, y_lo, uv, depth, faces, X, vseg, xy, points, segment)
+    xy = xy[:k]
+    return mask, xy, points[:k], segment[:k], _normals(mask, xy, g)
+
+
+def model_view_arrays(camera, vertices, faces, vertex_segment, scale):
+    """Return the contiguous arrays :func:`_model_view` takes for a camera and a model."""
+    w = int(round(camera.width * scale))
+    h = int(round(camera.height * scale))
+    return (np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3),
+            np.ascontiguousarray(camera.R, dtype=np.float64),
+            np.ascontiguousarray(camera.t, dtype=np.float64).reshape(3),
+            np.ascontiguousarray(camera.K, dtype=np.float64),
+            np.ascontiguousarray(camera.D, dtype=np.float64).reshape(5), float(scale),
+            np.ascontiguousarray(faces, dtype=np.int64),
+            np.ascontiguousarray(vertex_segment, dtype=np.int64), w, h, _GAUSS_1_5)
 
 
 def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_contour=True):
     """Rasterize a world-frame model and lift its contour pixels to 3D surface points.
+
+    With the contour, the whole computation is one compiled call that releases the GIL
+    (:func:`_model_view`), so that cameras can be projected on threads.
 
     Parameters
     ----------
@@ -247,31 +356,15 @@ def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_conto
     -------
     ModelView
     """
-    w = int(round(camera.width * scale))
-    h = int(round(camera.height * scale))
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    uv, depth = project_working(camera, V, scale)
     if not with_contour:
-        return _without_contour(rasterize(uv, depth, faces, w, h))
-    F = np.ascontiguousarray(faces, dtype=np.int64)
-    mask = np.zeros((h, w), np.uint8)
-    window = model_window(uv, depth, w, h)
-    if window is None:
-        return _without_contour(mask)
-    # The z-buffer and the contour scan cover the model's window only (the same pixels).
-    x_lo, y_lo, x_hi, y_hi = window
-    win, _, tri = rasterize_window(uv, depth, F, window)
-    mask[y_lo:y_hi, x_lo:x_hi] = win
-    # Every contour pixel has an outside 4-neighbour: at most one per pixel on the
-    # boundary of the filled region, bounded by the number of filled pixels.
-    n_max = int(np.count_nonzero(win))
-    xy = np.empty((n_max, 2), np.int64)
-    points = np.empty((n_max, 3))
-    segment = np.empty(n_max, np.int64)
-    k = _lift_contour(win, tri, x_lo, y_lo, uv, depth, F, V,
-                      np.ascontiguousarray(vertex_segment, dtype=np.int64), xy, points, segment)
-    xy, points, segment = xy[:k], points[:k], segment[:k]
-    return ModelView(mask, xy, points, segment, contour_normals(mask, xy))
+        w = int(round(camera.width * scale))
+        h = int(round(camera.height * scale))
+        uv, depth = project_working(camera, vertices, scale)
+        empty = np.zeros((0, 2), np.int64)
+        return ModelView(rasterize(uv, depth, faces, w, h), empty, np.zeros((0, 3)),
+                         np.zeros(0, np.int64), np.zeros((0, 2)))
+    return ModelView(*_model_view(*model_view_arrays(camera, vertices, faces, vertex_segment,
+                                                     scale)))
 
 
 def decimate(vertices, faces, segment, cell):

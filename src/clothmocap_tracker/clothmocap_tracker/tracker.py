@@ -27,7 +27,7 @@ from clothmocap_core import kinematics as kin
 
 from . import init as initmod
 from . import pose as posemod
-from .correspondences import camera_correspondences, concat, image_contour, model_residual_px
+from .correspondences import camera_step, concat, image_contour, model_residual_px
 from .projection import project_model, working_model
 
 OUTCOME_OK = 0
@@ -399,10 +399,10 @@ class Tracker:
             parts = []
             views = {}
             for ci, (cam, cont) in contours.items():
-                view = project_model(cam, V, F, S, p.scale)
+                # Projection to pairs in one compiled call (the GIL is released once).
+                view, part = camera_step(cam, V, F, S, p.scale, cont, ci, p.both_directions,
+                                         p.max_match_px * p.scale)
                 views[ci] = view
-                part = camera_correspondences(view, cont, ci, p.both_directions,
-                                              p.max_match_px * p.scale)
                 if len(part) and (p.cloth_weight != 1.0 or p.cloth_sigma_px > 0):
                     wc = np.full(len(part), p.cloth_weight)
                     if p.cloth_sigma_px > 0:

@@ -1,14 +1,16 @@
 """The fused projection and contour kernels against the plain numpy/OpenCV definitions."""
 
+import cv2
 import numpy as np
 import pytest
 
 from clothmocap_core import kinematics as kin
 from clothmocap_core.raster import model_window, rasterize, rasterize_window
 from clothmocap_tracker import synthetic_scene as ss
-from clothmocap_tracker.correspondences import camera_correspondences, image_contour
-from clothmocap_tracker.projection import (contour_pixels, project_model, project_working,
-                                           to_working)
+from clothmocap_tracker.correspondences import (ContourGrid, camera_correspondences,
+                                                camera_step, image_contour)
+from clothmocap_tracker.projection import (contour_normals, contour_pixels, project_model,
+                                           project_working, to_working)
 
 
 @pytest.fixture(scope='module')
@@ -110,7 +112,61 @@ def test_correspondences_pair_within_range_and_weights_sum_to_one(scene):
     assert corr.weight[:len(one)].sum() == pytest.approx(1.0)
     assert corr.weight[len(one):].sum() == pytest.approx(1.0)
     # The model -> image pairs come first, in model contour order, with their image lines.
-    d, i = cont.tree.query(view.contour)
+    d, i = cont.grid.query(view.contour)
     keep = (d <= 10.0) & (np.sum(view.normal * cont.normal[i], axis=1) >= 0.3)
     assert np.array_equal(one.points, view.points[keep])
     assert np.array_equal(one.n, cont.n[i[keep]]) and np.array_equal(one.m, cont.m[i[keep]])
+
+
+def test_contour_grid_finds_the_nearest_pixel_exactly():
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        xy = rng.integers(0, rng.integers(1, 200), (int(rng.integers(1, 300)), 2))
+        q = rng.uniform(-40.0, 240.0, (150, 2))
+        q[::2] = np.round(q[::2])                       # integer queries: many ties
+        cell = int(rng.integers(1, 16))
+        d, i = ContourGrid(xy, cell).query(q)
+        brute = np.linalg.norm(q[:, None, :] - xy[None, :, :], axis=2)
+        assert np.allclose(d, brute.min(axis=1), rtol=0, atol=1e-9)
+        # of equal distances the lowest index
+        assert np.array_equal(i, np.argmin(brute, axis=1))
+        dm, im = ContourGrid(xy, cell).query(q, max_distance=15.0)
+        near = brute.min(axis=1) <= 15.0
+        assert np.array_equal(im[near], i[near]) and np.all(im[~near] == -1)
+        assert np.all(np.isinf(dm[~near]))
+
+
+def test_contour_normals_are_the_opencv_gradient_of_the_blurred_mask():
+    mask = np.zeros((60, 80), np.uint8)
+    cv2.ellipse(mask, (35, 28), (20, 12), 25.0, 0.0, 360.0, 255, -1)
+    mask[:, :6] = 255                                   # touching the image border
+    _, xy = contour_pixels(mask)
+    blur = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)
+    g = -np.stack([cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)[xy[:, 1], xy[:, 0]],
+                   cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)[xy[:, 1], xy[:, 0]]], axis=1)
+    norm = np.linalg.norm(g, axis=1, keepdims=True)
+    ref = np.where(norm > 1e-9, g / np.maximum(norm, 1e-9), 0.0)     # a corner: no normal
+    assert np.abs(contour_normals(mask, xy) - ref).max() < 1e-4
+    # outward: a step along the normal leaves a convex silhouette
+    mask[:, :6] = 0
+    _, xy = contour_pixels(mask)
+    out = np.round(xy + 2.0 * contour_normals(mask, xy)).astype(int)
+    assert np.all(mask[out[:, 1], out[:, 0]] == 0)
+
+
+def test_camera_step_is_projection_then_correspondences(scene):
+    rig, subject, V = scene
+    for ci, cam in enumerate(rig.cameras):
+        truth = project_model(cam, V + [0.02, -0.01, 0.0], subject.faces, subject.segment, 1.0,
+                              with_contour=False).mask
+        cont = image_contour(cam, truth, 0.5)
+        view, pairs = camera_step(cam, V, subject.faces, subject.segment, 0.5, cont, ci,
+                                  True, 12.0)
+        ref_view = project_model(cam, V, subject.faces, subject.segment, scale=0.5)
+        ref = camera_correspondences(ref_view, cont, ci, True, 12.0)
+        assert np.array_equal(view.mask, ref_view.mask)
+        assert np.array_equal(view.contour, ref_view.contour)
+        assert np.array_equal(view.normal, ref_view.normal)
+        assert len(pairs) > 20
+        for name in ('points', 'segment', 'n', 'm', 'a', 'weight', 'camera', 'pixel_distance'):
+            assert np.array_equal(getattr(pairs, name), getattr(ref, name)), name
