@@ -5,8 +5,9 @@ Each correspondence pairs a 3D model point ``X`` (from a model contour pixel, se
 pixel.  Both directions are used: model contour -> nearest image contour pixel (pulls the model
 onto the silhouette boundary) and image contour -> nearest model contour pixel (pulls limbs into
 image regions the model misses).  The nearest contour pixels are found in a bucket grid
-(:class:`ContourGrid`), so that one camera's whole step, projection to pairs, is one compiled
-call that releases the GIL (:func:`camera_step`).
+(:class:`ContourGrid`; of equidistant pixels, and on integer pixels ties are common, the one
+whose contour normal agrees best with the query's), so that one camera's whole step,
+projection to pairs, is one compiled call that releases the GIL (:func:`camera_step`).
 """
 
 from dataclasses import dataclass
@@ -86,7 +87,8 @@ class ContourGrid:
         index : (q,) int64
         """
         q = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-        return _grid_query(q, self.xy, self.meta, self.start, self.order, float(max_distance))
+        z = np.zeros((0, 2))
+        return _grid_query(q, self.xy, self.meta, self.start, self.order, float(max_distance), z, z)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -125,18 +127,24 @@ def _grid_build(xy, cell):
 
 
 @numba.njit(cache=True, nogil=True)
-def _grid_query(q, xy, meta, start, order, max_d):
-    """Nearest pixel of ``xy`` to each point ``q`` (see ContourGrid.query)."""
+def _grid_query(q, xy, meta, start, order, max_d, qn, cn):
+    """Nearest pixel of ``xy`` to each point ``q`` (see ContourGrid.query).
+
+    Of pixels at the same distance, the one whose normal ``cn`` agrees best with the query's
+    ``qn`` wins (if ``qn`` is not empty), then the lowest index.
+    """
     x0, y0, ncx, ncy, cell = meta[0], meta[1], meta[2], meta[3], meta[4]
     nq = q.shape[0]
     dist = np.full(nq, np.inf)
     index = np.full(nq, -1, np.int64)
+    with_normals = qn.shape[0] > 0
     for r in range(nq):
         qx, qy = q[r, 0], q[r, 1]
         cx = int(np.floor((qx - x0) / cell))
         cy = int(np.floor((qy - y0) / cell))
         ring_max = max(abs(cx), abs(cx - (ncx - 1)), abs(cy), abs(cy - (ncy - 1)))
         best, bi = np.inf, -1
+        bcos = -2.0
         for ring in range(ring_max + 1):
             for gy in range(max(cy - ring, 0), min(cy + ring, ncy - 1) + 1):
                 # The ring's cells: whole rows at its top and bottom, two cells between.
@@ -149,8 +157,13 @@ def _grid_query(q, xy, meta, start, order, max_d):
                         i = order[s]
                         dx, dy = xy[i, 0] - qx, xy[i, 1] - qy
                         d2 = dx * dx + dy * dy
-                        if d2 < best or (d2 == best and i < bi):
-                            best, bi = d2, i
+                        if d2 > best:
+                            continue
+                        cs = 0.0
+                        if with_normals:
+                            cs = qn[r, 0] * cn[i, 0] + qn[r, 1] * cn[i, 1]
+                        if d2 < best or cs > bcos or (cs == bcos and i < bi):
+                            best, bi, bcos = d2, i, cs
             # Every unvisited cell is more than ring * cell px away.
             reach = float(ring * cell)
             if best <= reach * reach or reach > max_d:
@@ -323,11 +336,12 @@ def _camera_step(view_args, contour_args, both, max_px, min_cos, use_normal, ste
 def _view_pairs(mxy, mpoints, mseg, mnormal, ixy, inormal, n, m, a, meta, start, order, both,
                 max_px, min_cos, use_normal, step, camera):
     """Nearest contour pixels in both directions, then :func:`_pairs`."""
-    d1, i1 = _grid_query(mxy[::step].astype(np.float64), ixy, meta, start, order, max_px)
+    d1, i1 = _grid_query(mxy[::step].astype(np.float64), ixy, meta, start, order, max_px,
+                         np.ascontiguousarray(mnormal[::step]), inormal)
     if both:
         meta2, start2, order2 = _grid_build(mxy, GRID_CELL)
         d2, j2 = _grid_query(ixy[::step].astype(np.float64), mxy, meta2, start2, order2,
-                             max_px)
+                             max_px, np.ascontiguousarray(inormal[::step]), mnormal)
     else:
         d2, j2 = np.zeros(0), np.zeros(0, np.int64)
     return _pairs(d1, i1, d2, j2, mpoints, mseg, mnormal, inormal, n, m, a, max_px, min_cos,

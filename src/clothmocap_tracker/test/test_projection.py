@@ -112,7 +112,12 @@ def test_correspondences_pair_within_range_and_weights_sum_to_one(scene):
     assert corr.weight[:len(one)].sum() == pytest.approx(1.0)
     assert corr.weight[len(one):].sum() == pytest.approx(1.0)
     # The model -> image pairs come first, in model contour order, with their image lines.
-    d, i = cont.grid.query(view.contour)
+    # (brute force: the nearest image contour pixel, of equidistant ones the one whose
+    # normal agrees best, then the first)
+    dist = np.linalg.norm(view.contour[:, None, :] - cont.xy[None, :, :], axis=2)
+    d = dist.min(axis=1)
+    cos = view.normal @ cont.normal.T
+    i = np.argmax(np.where(dist == d[:, None], cos, -np.inf), axis=1)
     keep = (d <= 10.0) & (np.sum(view.normal * cont.normal[i], axis=1) >= 0.3)
     assert np.array_equal(one.points, view.points[keep])
     assert np.array_equal(one.n, cont.n[i[keep]]) and np.array_equal(one.m, cont.m[i[keep]])
@@ -134,6 +139,18 @@ def test_contour_grid_finds_the_nearest_pixel_exactly():
         near = brute.min(axis=1) <= 15.0
         assert np.array_equal(im[near], i[near]) and np.all(im[~near] == -1)
         assert np.all(np.isinf(dm[~near]))
+
+
+def test_equidistant_contour_pixels_go_to_the_one_facing_the_same_way():
+    from clothmocap_tracker.correspondences import _grid_query
+    xy = np.array([[10, 5], [10, 7], [30, 30]])          # (10, 6) is 1 px from both
+    grid = ContourGrid(xy)
+    cn = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0]])
+    q = np.array([[10.0, 6.0], [10.0, 6.0]])
+    qn = np.array([[0.0, 1.0], [0.0, -1.0]])
+    d, i = _grid_query(q, grid.xy, grid.meta, grid.start, grid.order, np.inf, qn, cn)
+    assert np.allclose(d, 1.0) and list(i) == [1, 0]
+    assert list(grid.query(q)[1]) == [0, 0]              # without normals: the lowest index
 
 
 def test_contour_normals_are_the_opencv_gradient_of_the_blurred_mask():
