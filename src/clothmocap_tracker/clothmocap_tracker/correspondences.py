@@ -307,6 +307,29 @@ def camera_step(camera, vertices, faces, vertex_segment, scale, contour, camera_
     return ModelView(*out[:5]), Correspondences(*out[5:])
 
 
+_WARM = []
+
+
+def warm_up():
+    """Compile (or load from numba's cache) :func:`camera_step`'s kernels once per process.
+
+    A first compilation takes several seconds (about 7 s here), which a tracker should spend
+    while starting, not on its first frame.
+    """
+    if _WARM:
+        return
+    from clothmocap_core.rig import Camera
+    cam = Camera('warm_up', 64, 48, np.array([[60.0, 0.0, 32.0], [0.0, 60.0, 24.0],
+                                              [0.0, 0.0, 1.0]]),
+                 np.zeros(5), np.eye(3), np.array([0.0, 0.0, 2.0]))
+    V = np.array([[-0.4, -0.4, 0.0], [0.4, -0.4, 0.0], [0.0, 0.4, 0.0]])
+    F = np.array([[0, 1, 2]])
+    S = np.zeros(3, np.int64)
+    mask = ModelView(*_model_view(*model_view_arrays(cam, V, F, S, 1.0))).mask
+    camera_step(cam, V, F, S, 0.5, image_contour(cam, mask, 0.5), 0)
+    _WARM.append(True)
+
+
 def _contour_arrays(contour):
     """The arrays of an ImageContour (non-empty) that the pairing kernels take."""
     g = contour.grid

@@ -28,6 +28,7 @@ from clothmocap_core import kinematics as kin
 from . import init as initmod
 from . import pose as posemod
 from .correspondences import camera_step, concat, image_contour, model_residual_px
+from .correspondences import warm_up as _warm_up_registration
 from .projection import project_model, working_model
 
 OUTCOME_OK = 0
@@ -290,6 +291,7 @@ class Tracker:
         self.garment = None
         self.body_surface = None
         self.wind_api = None
+        _warm_up_registration()     # numba compiles while starting, not on the first frame
         if self.params.use_cloth and subject.garment.type != 'none':
             mods = _load_cloth()
             if mods is None:
