@@ -284,8 +284,8 @@ def camera_step(camera, vertices, faces, vertex_segment, scale, contour, camera_
     """Project the model into one camera and pair it with the image contour, in one call.
 
     ``project_model(...)`` followed by ``camera_correspondences(...)`` (the same results),
-    as a single compiled call that releases the GIL: the registration runs the cameras on
-    threads with it.
+    as a single compiled call that releases the GIL once (the registration's per-camera
+    work; on threads over the cameras it was measured slower, see the README).
 
     Parameters
     ----------
