@@ -352,7 +352,20 @@ def signed_distance(mask):
         return np.full(inside.shape, big, np.float32)
     d_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_5)
     d_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_5)
+    if _sdf_combine is not None:
+        out = np.empty(inside.shape, np.float32)
+        _sdf_combine(inside, d_in, d_out, out)
+        return out
     return np.where(inside > 0, d_in - 0.5, 0.5 - d_out).astype(np.float32)
+
+
+def _sdf_combine_py(inside, d_in, d_out, out):
+    """``out = d_in - 1/2`` inside, ``1/2 - d_out`` outside (float32, as signed_distance)."""
+    half = np.float32(0.5)
+    h, w = inside.shape
+    for y in range(h):
+        for x in range(w):
+            out[y, x] = d_in[y, x] - half if inside[y, x] > 0 else half - d_out[y, x]
 
 
 def reinitialize(phi, band):
@@ -372,6 +385,10 @@ def reinitialize(phi, band):
     phi : (h, w) float32
     """
     sdf = signed_distance(phi > 0)
+    if _reinit_fused is not None:
+        out = np.empty(sdf.shape, np.float32)
+        _reinit_fused(np.ascontiguousarray(phi, np.float32), sdf, np.float32(band), out)
+        return out
     p = cv2.copyMakeBorder(phi, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
     gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
     gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
@@ -380,6 +397,24 @@ def reinitialize(phi, band):
     local = phi / np.maximum(grad, 0.25)
     out = np.where(near, np.clip(local, -1.0, 1.0), sdf)
     return np.clip(out, -band, band).astype(np.float32)
+
+
+def _reinit_py(phi, sdf, band, out):
+    """:func:`reinitialize` after the distance transform, one pass in float32 (the same
+    operations as its numpy form: central differences with replicated borders)."""
+    half, quarter, one = np.float32(0.5), np.float32(0.25), np.float32(1.0)
+    h, w = phi.shape
+    for y in range(h):
+        ym, yp = max(y - 1, 0), min(y + 1, h - 1)
+        for x in range(w):
+            xm, xp = max(x - 1, 0), min(x + 1, w - 1)
+            gx = half * (phi[y, xp] - phi[y, xm])
+            gy = half * (phi[yp, x] - phi[ym, x])
+            grad = np.sqrt(gx * gx + gy * gy)
+            v = sdf[y, x]
+            if abs(v) < one and grad > quarter:
+                v = min(max(phi[y, x] / max(grad, quarter), -one), one)
+            out[y, x] = min(max(v, -band), band)
 
 
 def heaviside(phi, epsilon):
@@ -420,6 +455,13 @@ if numba is not None:
     _heaviside_fused = numba.njit(cache=True, nogil=True)(_heaviside_py)
 else:  # pragma: no cover
     _heaviside_fused = None
+
+
+if numba is not None:
+    _sdf_combine = numba.njit(cache=True, nogil=True)(_sdf_combine_py)
+    _reinit_fused = numba.njit(cache=True, nogil=True)(_reinit_py)
+else:  # pragma: no cover
+    _sdf_combine = _reinit_fused = None
 
 
 def heaviside_derivative(phi, epsilon):

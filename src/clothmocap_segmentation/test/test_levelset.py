@@ -376,3 +376,19 @@ def test_contact_shadow_is_background_but_dark_legwear_in_the_prior_is_not():
     assert m[far].mean() < 0.05
     assert masks['off'][far].mean() > 0.2    # without the shadow model: partly foreground
     assert syn.iou(masks['everywhere'], leg) < 0.7    # tights explained as the floor's shadow
+
+
+def test_compiled_reinitialization_equals_the_numpy_form_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(11)
+    cases = []
+    for _ in range(30):
+        h, w = (int(v) for v in rng.integers(3, 90, 2))
+        phi = (rng.normal(0.0, 3.0, (h, w)).cumsum(axis=0).cumsum(axis=1)
+               * rng.uniform(0.05, 1.0)).astype(np.float32)
+        cases.append(phi)
+    fused = [(ls.signed_distance(p > 0), ls.reinitialize(p, 6.0)) for p in cases]
+    monkeypatch.setattr(ls, '_sdf_combine', None)
+    monkeypatch.setattr(ls, '_reinit_fused', None)
+    for p, (sdf, re) in zip(cases, fused):
+        assert np.array_equal(ls.signed_distance(p > 0).view(np.uint32), sdf.view(np.uint32))
+        assert np.array_equal(ls.reinitialize(p, 6.0).view(np.uint32), re.view(np.uint32))
