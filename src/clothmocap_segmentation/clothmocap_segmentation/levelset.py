@@ -629,6 +629,33 @@ def log_region_density(density, index, uniform_floor):
     return np.log(mixed.astype(np.float32))[index]
 
 
+def _p2_py(index, hist_bg, c1, c2, value, w, with_bg, out):
+    """``p2`` of the data term: ``c1 h2[I] + c2``, mixed ``(1 - w) p2 + w value`` (float32)."""
+    one = np.float32(1.0)
+    h, wd = index.shape
+    for y in range(h):
+        for x in range(wd):
+            v = c1 * hist_bg[index[y, x]] + c2
+            if with_bg:
+                v = (one - w[y, x]) * v + w[y, x] * value[y, x]
+            out[y, x] = v
+
+
+def _llr_py(index, table, log_p2):
+    """In place: ``log_p2 <- table[I] - log_p2`` (the data term ``log p1 - log p2``)."""
+    h, w = index.shape
+    for y in range(h):
+        for x in range(w):
+            log_p2[y, x] = table[index[y, x]] - log_p2[y, x]
+
+
+if numba is not None:
+    _p2_fused = numba.njit(cache=True, nogil=True)(_p2_py)
+    _llr_fused = numba.njit(cache=True, nogil=True)(_llr_py)
+else:  # pragma: no cover
+    _p2_fused = _llr_fused = None
+
+
 def curvature(phi):
     """Return the curvature ``div(grad Phi / |grad Phi|)`` by central differences.
 
@@ -1292,6 +1319,22 @@ class Segmenter:
         llr : (h, w) float32
         """
         f = self.params.uniform_floor
+        if _p2_fused is not None:
+            # The same float32 operations in two loops around numpy's log (the same bits).
+            c1, c2 = np.float32(1.0 - f), np.float32(f * UNIFORM_DENSITY)
+            index_r = np.ascontiguousarray(index_r)
+            p2 = np.empty(index_r.shape, np.float32)
+            if bg_dens is None:
+                _p2_fused(index_r, hist_bg, c1, c2, p2, p2, False, p2)
+            else:
+                value, w = bg_dens
+                _p2_fused(index_r, hist_bg, c1, c2, np.ascontiguousarray(value, np.float32),
+                          np.ascontiguousarray(np.broadcast_to(w, index_r.shape), np.float32),
+                          True, p2)
+            np.log(p2, out=p2)
+            table = np.log(((1.0 - f) * hist_fg + f * UNIFORM_DENSITY).astype(np.float32))
+            _llr_fused(index_r, table, p2)
+            return p2
         log_p1 = log_region_density(hist_fg, index_r, f)
         p2 = (1.0 - f) * hist_bg[index_r] + np.float32(f * UNIFORM_DENSITY)
         if bg_dens is not None:

@@ -392,3 +392,20 @@ def test_compiled_reinitialization_equals_the_numpy_form_bit_for_bit(monkeypatch
     for p, (sdf, re) in zip(cases, fused):
         assert np.array_equal(ls.signed_distance(p > 0).view(np.uint32), sdf.view(np.uint32))
         assert np.array_equal(ls.reinitialize(p, 6.0).view(np.uint32), re.view(np.uint32))
+
+
+def test_compiled_data_term_equals_the_numpy_form_bit_for_bit(monkeypatch):
+    rng = np.random.default_rng(12)
+    seg = ls.Segmenter(40, 30, ls.LevelSetParams())
+    bins = seg.params.bins
+    index = rng.integers(0, bins ** 3, (30, 40)).astype(np.int32)
+    h1 = rng.random(bins ** 3).astype(np.float32) * 1e-5
+    h2 = rng.random(bins ** 3).astype(np.float32) * 1e-5
+    known = rng.random((30, 40)) < 0.7
+    bg = (rng.random((30, 40)).astype(np.float32) * 1e-4, np.float32(0.9) * known)
+    fused = [seg._data_term(index, b, h1, h2) for b in (None, bg)]
+    monkeypatch.setattr(ls, '_p2_fused', None)
+    for b, f in zip((None, bg), fused):
+        ref = seg._data_term(index, b, h1, h2)
+        assert ref.dtype == f.dtype == np.float32
+        assert np.array_equal(ref.view(np.uint32), f.view(np.uint32))
