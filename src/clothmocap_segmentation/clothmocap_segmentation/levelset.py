@@ -625,8 +625,18 @@ def log_region_density(density, index, uniform_floor):
     -------
     log_p : (h, w) float32
     """
+    return log_density_table(density, uniform_floor)[index]
+
+
+def log_density_table(density, uniform_floor):
+    """Return ``log p`` per colour cell, ``p = (1 - f) density + f / 256^3``.
+
+    Returns
+    -------
+    log_p : (bins**3,) float32
+    """
     mixed = ((1.0 - uniform_floor) * density + uniform_floor * UNIFORM_DENSITY)
-    return np.log(mixed.astype(np.float32))[index]
+    return np.log(mixed.astype(np.float32))
 
 
 def _p2_py(index, hist_bg, c1, c2, value, w, with_bg, out):
@@ -1332,8 +1342,7 @@ class Segmenter:
                           np.ascontiguousarray(np.broadcast_to(w, index_r.shape), np.float32),
                           True, p2)
             np.log(p2, out=p2)
-            table = np.log(((1.0 - f) * hist_fg + f * UNIFORM_DENSITY).astype(np.float32))
-            _llr_fused(index_r, table, p2)
+            _llr_fused(index_r, log_density_table(hist_fg, f), p2)
             return p2
         log_p1 = log_region_density(hist_fg, index_r, f)
         p2 = (1.0 - f) * hist_bg[index_r] + np.float32(f * UNIFORM_DENSITY)
