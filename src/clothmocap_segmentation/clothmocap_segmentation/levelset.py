@@ -1339,8 +1339,7 @@ class Segmenter:
             else:
                 value, w = bg_dens
                 _p2_fused(index_r, hist_bg, c1, c2, np.ascontiguousarray(value, np.float32),
-                          np.ascontiguousarray(np.broadcast_to(w, index_r.shape), np.float32),
-                          True, p2)
+                          np.ascontiguousarray(w, np.float32), True, p2)
             np.log(p2, out=p2)
             _llr_fused(index_r, log_density_table(hist_fg, f), p2)
             return p2

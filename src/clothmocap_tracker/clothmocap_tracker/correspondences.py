@@ -16,7 +16,7 @@ import cv2
 import numba
 import numpy as np
 from .projection import (ModelView, _model_view, contour_normals, contour_pixels,
-                         model_view_arrays, to_full)
+                         model_view_arrays, project_model, to_full)
 
 #: Cell size of :class:`ContourGrid`, working-resolution pixels.
 GRID_CELL = 8
@@ -325,7 +325,7 @@ def warm_up():
     V = np.array([[-0.4, -0.4, 0.0], [0.4, -0.4, 0.0], [0.0, 0.4, 0.0]])
     F = np.array([[0, 1, 2]])
     S = np.zeros(3, np.int64)
-    mask = ModelView(*_model_view(*model_view_arrays(cam, V, F, S, 1.0))).mask
+    mask = project_model(cam, V, F, S, 1.0).mask
     camera_step(cam, V, F, S, 0.5, image_contour(cam, mask, 0.5), 0)
     _WARM.append(True)
 

@@ -337,7 +337,7 @@ def project_model(camera, vertices, faces, vertex_segment, scale=0.5, with_conto
     """Rasterize a world-frame model and lift its contour pixels to 3D surface points.
 
     With the contour, the whole computation is one compiled call that releases the GIL
-    (:func:`_model_view`), so that cameras can be projected on threads.
+    (:func:`_model_view`).
 
     Parameters
     ----------
