@@ -14,4 +14,11 @@ fi
 . "$_cm_root/install/setup.bash"
 eval "$(python -m clothmocap_bringup.dds ${CLOTHMOCAP_DOMAIN_ID:+--domain-id "$CLOTHMOCAP_DOMAIN_ID"})" \
   || return 1
+# One OpenBLAS thread unless the caller set a number: the tracker's linear algebra is small
+# (normal equations of 16 unknowns), and OpenBLAS's idle threads spin on the cores that the
+# level set's and the refinement rounds' worker threads need.  In one process
+# (bench/profile_tracker.py bags/shorts_knee_bending --frames 25 --no-stages --workers 2,
+# alternating runs) 398-440 -> 309-391 ms per frame median and 35 % less CPU, the estimates
+# identical; the node graph showed no difference beyond its run-to-run spread.
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 unset _cm_root
