@@ -2,7 +2,8 @@
 #   . tools/env.sh
 # Activates .venv, sources install/setup.bash and exports the DDS settings every clothmocap
 # process needs (shipped Fast DDS profile, localhost discovery, a free ROS_DOMAIN_ID in
-# 100..200 unless CLOTHMOCAP_DOMAIN_ID is set); see clothmocap_bringup/dds.py.
+# 100..200 unless CLOTHMOCAP_DOMAIN_ID is set; see clothmocap_bringup/dds.py), and one
+# OpenBLAS thread unless OPENBLAS_NUM_THREADS is set (below).
 _cm_root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 if [ ! -f "$_cm_root/install/setup.bash" ]; then
   echo "tools/env.sh: $_cm_root/install/setup.bash missing: run 'make setup' first" >&2
