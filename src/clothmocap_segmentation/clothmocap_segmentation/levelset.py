@@ -1028,24 +1028,35 @@ class BackgroundModel:
         self.mode_count[:, :, 0] = max(self.n_stable, float(stack.shape[0]))
         self.mode_evidence[:, :, 0] = max(self.n_outside, float(stack.shape[0]))
 
-    def gain(self, image, background):
+    def gain(self, image, background, step=1, stride=4):
         """Estimate the exposure gain ``g`` with ``I ~ g mu`` over background pixels.
 
         Parameters
         ----------
         image : (h, w, 3) float32
+            The working image, or its grid ``[::step, ::step]``.
         background : (h, w) bool
-            Pixels believed to show the background (and where the model is known).
+            Pixels believed to show the background (and where the model is known), on the
+            same grid as ``image``.
+        step : int
+            The grid's stride.
+        stride : int
+            The estimate uses every ``stride``-th pixel of the working image (a multiple of
+            ``step``), whatever the grid.
 
         Returns
         -------
         g : float, 1.0 if there is too little evidence
         """
-        sel = background[::4, ::4] & self.known[::4, ::4]
+        if step < 1 or stride % step:
+            raise ValueError(f'BackgroundModel.gain: step {step} does not divide the stride '
+                             f'{stride}')
+        s = stride // step
+        sel = background[::s, ::s] & self.known[::stride, ::stride]
         if np.count_nonzero(sel) < 50:
             return 1.0
-        lum_i = image[::4, ::4].sum(axis=2)[sel]
-        lum_m = self.mean[::4, ::4].sum(axis=2)[sel]
+        lum_i = image[::s, ::s].sum(axis=2)[sel]
+        lum_m = self.mean[::stride, ::stride].sum(axis=2)[sel]
         ok = lum_m > 30.0
         if np.count_nonzero(ok) < 50:
             return 1.0
@@ -1349,6 +1360,52 @@ class Segmenter:
             value, w = bg_dens
             p2 = (1.0 - w) * p2 + w * value
         return (log_p1 - np.log(p2)).astype(np.float32)
+
+    def data_term(self, image, step=2):
+        """Return the data term ``log p1 - log p2`` of a whole frame, clipped to ``llr_clip``.
+
+        The per-pixel evidence of the energy's region terms with the densities this segmenter
+        has learnt so far (the last frame's histograms and the background model, its cast
+        shadow counted as background everywhere), independent of any shape prior: a caller
+        can score a model silhouette by the sum of this over the pixels it covers (the region
+        energy, up to a constant), which the prior cannot confirm.
+
+        Parameters
+        ----------
+        image : (height, width, 3) uint8 RGB or (height, width) uint8 mono
+        step : int
+            Sub-sampling stride on the working image.
+
+        Returns
+        -------
+        llr : (ceil(h / step), ceil(w / step)) float32 or None
+            On the working image's grid ``[::step, ::step]``; None before the first frame.
+
+        Raises
+        ------
+        ValueError
+            If the image is malformed.
+        """
+        rgb = validate_image(image, self.width, self.height)
+        self.wait()
+        if self.hist_fg is None or self.hist_bg is None:
+            return None
+        p = self.params
+        work = np.ascontiguousarray(self._to_work(rgb)[::step, ::step])
+        index = colour_index(work, p.bins)
+        bg = self.background
+        bg_dens = None
+        if bg.any_known and p.background_weight > 0:
+            work_f = work.astype(np.float32)
+            known = bg.known[::step, ::step]
+            gain = bg.gain(work_f, known, step, stride=2 * step)
+            d2 = bg.mahalanobis2(work_f, gain, step=step)
+            var = np.float32(gain * gain) * bg.var[::step, ::step]
+            norm = (np.float32(2.0 * np.pi) * var) ** np.float32(-1.5)
+            dens = norm * np.exp(np.float32(-0.5) * np.minimum(d2, np.float32(200.0)))
+            bg_dens = (dens.astype(np.float32), np.float32(p.background_weight) * known)
+        llr = self._data_term(index, bg_dens, self.hist_fg, self.hist_bg)
+        return np.clip(llr, -p.llr_clip, p.llr_clip, out=llr)
 
     def _estimate(self, phi_r, index_r, hist_fg, hist_bg, fresh):
         """Re-estimate ``p1`` and ``p2`` from the current partition (the EM step).

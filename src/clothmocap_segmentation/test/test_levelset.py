@@ -115,13 +115,23 @@ def test_reinitialize_keeps_subpixel_zero_level():
 
 # -- the segmenter ---------------------------------------------------------------------------
 
+def _disc_image(h, w, cx, rng):
+    """A bright textured disc of radius 30 at (60, cx) on a dark textured background."""
+    img = _textured(h, w, 80, 20, rng)
+    disc = _disc(h, w, 60, cx, 30)
+    img[disc] = _textured(h, w, 190, 20, rng)[disc]
+    return img, disc
+
+
+def _disc_segmenter(h, w):
+    return ls.Segmenter(w, h, ls.LevelSetParams(scale=1.0, init_rect=(0.1, 0.1, 0.9, 0.9)))
+
+
 def test_disc_on_textured_background_is_found():
     rng = np.random.default_rng(0)
     h, w = 120, 160
-    img = _textured(h, w, 80, 20, rng)
-    disc = _disc(h, w, 60, 70, 30)
-    img[disc] = _textured(h, w, 190, 20, rng)[disc]
-    seg = ls.Segmenter(w, h, ls.LevelSetParams(scale=1.0, init_rect=(0.1, 0.1, 0.9, 0.9)))
+    img, disc = _disc_image(h, w, 70, rng)
+    seg = _disc_segmenter(h, w)
     mask = seg.segment(img)
     assert mask.dtype == np.uint8 and mask.shape == (h, w)
     assert set(np.unique(mask)) <= {0, 255}
@@ -409,3 +419,39 @@ def test_compiled_data_term_equals_the_numpy_form_bit_for_bit(monkeypatch):
         ref = seg._data_term(index, b, h1, h2)
         assert ref.dtype == f.dtype == np.float32
         assert np.array_equal(ref.view(np.uint32), f.view(np.uint32))
+
+
+def test_data_term_of_a_whole_frame_marks_the_person_without_a_prior():
+    rng = np.random.default_rng(0)
+    h, w = 120, 160
+    img, _ = _disc_image(h, w, 70, rng)
+    seg = _disc_segmenter(h, w)
+    assert seg.data_term(img) is None           # nothing learnt yet
+    seg.segment(img)
+    # The disc moved: the data term follows the colours, not the last contour.
+    moved, disc2 = _disc_image(h, w, 100, rng)
+    for step in (1, 2, 4):
+        llr = seg.data_term(moved, step)
+        assert llr.shape == (-(-h // step), -(-w // step)) and llr.dtype == np.float32
+        inside = disc2[::step, ::step]
+        assert (llr[inside] > 0).mean() > 0.95 and (llr[~inside] < 0).mean() > 0.95
+        assert np.abs(llr).max() <= seg.params.llr_clip
+    with pytest.raises(ValueError):
+        seg.data_term(np.zeros((h, w + 1, 3), np.uint8))
+
+
+def test_exposure_gain_on_a_subsampled_grid_equals_the_full_one():
+    frames, masks, _ = syn.sequence(n_frames=8, standing=4, seed=2)
+    seg = ls.Segmenter(640, 480)
+    seg.learn_background(frames)
+    bg = seg.background
+    image = (frames[3].astype(np.float32) * 1.3).clip(0, 255)
+    outside = masks[3] == 0
+    g1 = bg.gain(image, outside)
+    assert abs(g1 - 1.3) < 0.1
+    for step in (2, 4):
+        assert bg.gain(image[::step, ::step], outside[::step, ::step], step) == g1
+    # A coarser stride samples fewer pixels: nearly the same estimate.
+    assert abs(bg.gain(image[::4, ::4], outside[::4, ::4], 4, stride=8) - g1) < 0.02
+    with pytest.raises(ValueError):
+        bg.gain(image[::3, ::3], outside[::3, ::3], 3)
