@@ -166,7 +166,8 @@ def track_sequence(frames, rig, subject, params, source, stamps_gt, loop_options
             theta[index[int(stamp)]] = res.theta
             M[index[int(stamp)]] = res.M_root
     return {'theta': theta, 'M': M, 'times': np.array(times), 'outcomes': outcomes,
-            'frames': n_frames, 'tracker': tracker}
+            'frames': n_frames, 'tracker': tracker,
+            'leg_search': (loop.leg_counts['searched'], loop.leg_counts['replaced'])}
 
 
 def plot_knees(path, title, gt_theta, runs):
@@ -214,6 +215,10 @@ def report(name, gt, est, nothing, pelvis, fps, first_ms, n_frames, n_gt, extra=
     print(f'  speed: {fps:.1f} frames/s (warm, {n_frames} frames; first frame incl. '
           f'initialization {first_ms:.0f} ms); outcomes ok/doubtful/reinit/failed/defect = '
           f'{"/".join(str(int(v)) for v in outc)}')
+    searched, replaced = est.get('leg_search', (0, 0))
+    if searched:
+        print(f'  leg search: {searched} frames searched, {replaced} registrations replaced')
+    e['leg_search'] = {'searched': searched, 'replaced': replaced}
     e['pass'] = ok
     e['fps'] = fps
     return e

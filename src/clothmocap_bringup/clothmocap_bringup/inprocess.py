@@ -146,12 +146,14 @@ class Pipeline:
         The tracker node's parameters of the same names (0 deg: every round).
     refine_trial_wind : bool or None
         The tracker node's ``refine_trial_wind`` (None: the InFrameLoop default).
+    refine_leg_search : bool or None
+        The tracker node's ``refine_leg_search`` (None: the InFrameLoop default).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
                  refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
                  refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0,
-                 refine_trial_wind=None):
+                 refine_trial_wind=None, refine_leg_search=None):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -168,7 +170,9 @@ class Pipeline:
                                               else refine_trial_passes),
                                 steady_deg=refine_steady_deg, steady_mm=refine_steady_mm,
                                 trial_wind=(InFrameLoop.TRIAL_WIND if refine_trial_wind is None
-                                            else refine_trial_wind))
+                                            else refine_trial_wind),
+                                leg_search=(InFrameLoop.LEG_SEARCH if refine_leg_search is None
+                                            else refine_leg_search))
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

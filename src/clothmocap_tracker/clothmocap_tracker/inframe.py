@@ -9,13 +9,24 @@ moves, that segmentation follows the lagging prediction and the track drifts (me
 rasterizes the model at the *current* estimate, segments the same images again with that shape
 prior and registers again from the state the tracker had before the frame.
 
+A leg faster than the prediction defeats the rounds: the first segmentation keeps the lagging
+model's shank (its prior), the registration confirms it and so does every later round.  The
+data term of the segmentation (colour densities and background model, without the prior)
+still tells: at frame 50 of skirt_knee_pulling the stuck fit overlaps the refined silhouettes
+better than the true pose (IoU 0.865 vs 0.821) while the data term summed over the model's
+pixels prefers the true pose by 17 %.  So when the first registration leaves an unusual share
+of that evidence outside the model, each leg is registered again from a lifted and a lowered
+start and the start the images prefer is kept (:meth:`InFrameLoop._leg_search`).
+
 Pure module (no rclpy); the tracker node and the benchmarks share it.
 """
 
 import collections
 import dataclasses
 from concurrent.futures import ThreadPoolExecutor
+import time
 
+import cv2
 import numpy as np
 
 from clothmocap_core import kinematics as kin
@@ -57,6 +68,25 @@ class InFrameLoop:
         registration is the frame's result (the remaining rounds are skipped); the trial
         registrations are then full ones (the tracker's passes and wind search).  0 = always
         every round.
+    leg_search : bool
+        Whether a frame whose first registration leaves much of the image's foreground
+        unexplained is registered again from other poses of each leg, scored by the images'
+        own evidence (:meth:`_leg_search`).  A leg that moves faster than the prediction
+        (a knee pulled up by 10 deg per frame) leaves the shape prior behind; the
+        segmentation then keeps the lagging model's shank and the registration confirms it,
+        so the silhouettes cannot tell the lifted leg from the stuck one, but the data term
+        of the segmentation (colour densities and background model, no prior) can.
+    leg_offsets_deg : tuple of (float, float)
+        The hypotheses' changes of (hip flexion, knee flexion) of one leg, degrees.
+    leg_trigger : float
+        The search runs when the fraction of the positive data term outside the model
+        exceeds both ``leg_trigger`` times its median over the last frames and
+        ``leg_floor``.
+    leg_floor : float
+        The trigger's lower bound on that fraction.
+    leg_margin : float
+        A hypothesis replaces the registration when its region score (the data term summed
+        over the model's pixels) exceeds the registration's by this fraction.
     trial_wind : bool
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
         candidates each).  False (the default): they drape with the wind the tracker already
@@ -71,9 +101,16 @@ class InFrameLoop:
     #: Default of ``trial_passes`` (and of the tracker node's ``refine_trial_passes``).
     TRIAL_PASSES = 1
 
+    #: Default of ``leg_search`` (and of the tracker node's ``refine_leg_search``).
+    LEG_SEARCH = True
+    #: Stride of the data-term maps on the segmentation's working image.
+    SCORE_STEP = 4
+
     def __init__(self, tracker, rounds=2, prior_lambda=0.2, seg_params=None, workers=2,
                  trial_passes=TRIAL_PASSES, steady_deg=0.0, steady_mm=10.0,
-                 trial_wind=TRIAL_WIND):
+                 trial_wind=TRIAL_WIND, leg_search=LEG_SEARCH,
+                 leg_offsets_deg=((25.0, 30.0), (-25.0, -30.0)), leg_trigger=1.5,
+                 leg_floor=0.03, leg_margin=0.01):
         self.tracker = tracker
         self.seg_params = seg_params
         self.rounds = int(rounds)
@@ -83,19 +120,33 @@ class InFrameLoop:
         self.steady_deg = float(steady_deg)
         self.steady_mm = float(steady_mm)
         self.trial_wind = bool(trial_wind)
+        self.leg_search = bool(leg_search)
+        self.leg_offsets = [tuple(np.radians(o)) for o in leg_offsets_deg]
+        self.leg_trigger = float(leg_trigger)
+        self.leg_floor = float(leg_floor)
+        self.leg_margin = float(leg_margin)
+        #: Unexplained fraction of the data term after the last frames' first registration.
+        self.unexplained = collections.deque(maxlen=10)
+        #: Frames whose legs were searched and frames whose registration a leg hypothesis
+        #: replaced, counted (diagnostics), and the indices of the last 1000 replaced.
+        self.leg_counts = {'searched': 0, 'replaced': 0}
+        self.leg_replaced = collections.deque(maxlen=1000)
         #: Rounds registered for each of the last 1000 frames (the last one included), for
         #: diagnostics (bounded: a live tracker runs for days).
         self.rounds_done = collections.deque(maxlen=1000)
         self.segmenters = {}
         self._pool = None
 
+    def _workers(self):
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix='inframe')
+        return self._pool
+
     def _map(self, fn, items):
         """Return ``[fn(*item) for item in items]``, on the worker threads if there are any."""
         if self.workers <= 1 or len(items) <= 1:
             return [fn(*item) for item in items]
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self.workers, thread_name_prefix='inframe')
-        return list(self._pool.map(lambda item: fn(*item), items))
+        return list(self._workers().map(lambda item: fn(*item), items))
 
     def close(self):
         """Stop the worker threads (they are started again if needed)."""
@@ -150,14 +201,32 @@ class InFrameLoop:
         masks = dict(silhouettes)
         trial = self.trial_params()
         prev = None
+        start = None
+        searched = 0.0
+        maps = None
+        if self.leg_search and self.workers > 1:
+            # The data terms need only the images: on a worker while the first registration
+            # runs here.
+            maps = self._workers().submit(self.data_term_maps, images)
         for r in range(self.rounds):
             state = tr.state()
-            res = tr.track(masks, stamp_ns, params=trial)
+            res = tr.track(masks, stamp_ns, params=trial, start=start)
             if trial is None and prev is not None and self._steady(prev, res):
                 self.rounds_done.append(r + 1)
                 res.refined = masks
                 return res          # the tracker keeps this registration's state
             prev = res
+            if r == 0 and self.leg_search:
+                t0 = time.perf_counter()
+                maps = self.data_term_maps(images) if maps is None else maps.result()
+                found = self._leg_search(res, masks, maps, state, trial)
+                searched = time.perf_counter() - t0
+                if found is not None:
+                    better, label = found
+                    res = better
+                    start = (better.M_root, better.theta)
+                    self.leg_counts['replaced'] += 1
+                    self.leg_replaced.append(better.frame_index)
             priors = self.current_priors(res)
             tr.restore(state)
             # A camera missing, rejected or faulted (empty mask) is not segmented again.
@@ -166,10 +235,139 @@ class InFrameLoop:
                     and masks[cam.name].any()]
             for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
                 masks[cam.name] = mask
-        res = tr.track(masks, stamp_ns)
+        res = tr.track(masks, stamp_ns, start=start)
         self.rounds_done.append(self.rounds + 1)
         res.refined = masks
+        if self.leg_search:
+            res.timings['leg_search'] = searched
+        if start is not None:
+            note = f'registered from a leg hypothesis ({label})'
+            res.reason = f'{res.reason}; {note}' if res.reason else note
         return res
+
+    # ------------------------------------------------------------------ leg hypotheses
+    def data_term_maps(self, images):
+        """Return camera name -> data-term map of its image (:meth:`Segmenter.data_term`).
+
+        With the refinement segmenters' densities (the last frame's); cameras without an
+        image, a valid one or densities yet are left out.
+
+        Parameters
+        ----------
+        images : dict
+            Camera name -> (h, w, 3) RGB or (h, w) mono uint8 image, or None.
+
+        Returns
+        -------
+        dict
+            Camera name -> (h', w') float32 on the working image's grid ``[::SCORE_STEP]``.
+        """
+        out = {}
+        for cam in self.tracker.rig.cameras:
+            image = images.get(cam.name)
+            if image is None:
+                continue
+            try:
+                llr = self._segmenter(cam).data_term(image, self.SCORE_STEP)
+            except ValueError:
+                continue
+            if llr is not None:
+                out[cam.name] = llr
+        return out
+
+    def _model_masks(self, M_root, theta, cloth, maps):
+        """Return camera name -> model silhouette on the grid of its data-term map, bool."""
+        tr = self.tracker
+        V, F, S = tr.posed_model(M_root, theta, cloth)
+        out = {}
+        for cam in tr.rig.cameras:
+            llr = maps.get(cam.name)
+            if llr is None:
+                continue
+            h, w = llr.shape
+            m = project_model(cam, V, F, S, w / cam.width, with_contour=False).mask
+            if m.shape != (h, w):
+                m = cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST)
+            out[cam.name] = m > 0
+        return out
+
+    @staticmethod
+    def region_score(models, maps):
+        """Return the data term summed over the model's pixels (the region energy, negated).
+
+        Parameters
+        ----------
+        models : dict
+            Camera name -> (h, w) bool model silhouette on the map's grid.
+        maps : dict
+            Camera name -> (h, w) float32 ``log p1 - log p2``.
+        """
+        return float(sum(maps[n][m].sum(dtype=np.float64) for n, m in models.items()))
+
+    @staticmethod
+    def unexplained_fraction(models, maps):
+        """Return the share of the positive data term that lies outside the (dilated) model."""
+        kernel = np.ones((3, 3), np.uint8)
+        out = total = 0.0
+        for n, m in models.items():
+            pos = np.maximum(maps[n], 0.0)
+            inside = cv2.dilate(m.astype(np.uint8), kernel) > 0
+            total += float(pos.sum(dtype=np.float64))
+            out += float(pos[~inside].sum(dtype=np.float64))
+        return out / total if total > 0 else 0.0
+
+    def _leg_search(self, res, masks, maps, state, trial):
+        """Register from other poses of each leg if the fit leaves foreground unexplained.
+
+        Each hypothesis changes one leg's hip and knee flexion of the registration ``res``
+        by one of ``leg_offsets``, is registered against the same silhouettes (as a trial,
+        from the tracker's state before the frame) and scored by :meth:`region_score` on the
+        data term of the images (``maps``, :meth:`data_term_maps`); the best replaces
+        ``res`` if it scores higher by ``leg_margin``.
+
+        Returns
+        -------
+        (FrameResult, str) or None
+            The better registration and its hypothesis (e.g. ``right hip +25 knee +30 deg``);
+            the tracker's state is left as it was on the call (after ``res``'s
+            registration).
+        """
+        tr = self.tracker
+        if not maps or not np.all(np.isfinite(res.theta)):
+            return None
+        models = self._model_masks(res.M_root, res.theta, res.cloth, maps)
+        u = self.unexplained_fraction(models, maps)
+        history = list(self.unexplained)
+        usual = float(np.median(history)) if history else u
+        if len(history) < 3 or u <= max(self.leg_floor, self.leg_trigger * usual):
+            self.unexplained.append(u)
+            return None
+        self.leg_counts['searched'] += 1
+        base = self.region_score(models, maps)
+        best, best_score = None, base + self.leg_margin * abs(base)
+        after = tr.state()
+        for side in ('left', 'right'):
+            hip = kin.JOINT_NAMES.index(f'{side}_hip_flexion')
+            knee = kin.JOINT_NAMES.index(f'{side}_knee_flexion')
+            for d_hip, d_knee in self.leg_offsets:
+                th = res.theta.copy()
+                th[hip] += d_hip
+                th[knee] += d_knee
+                tr.restore(state)
+                cand = tr.track(masks, res.stamp_ns, params=trial, start=(res.M_root, th))
+                sc = self.region_score(
+                    self._model_masks(cand.M_root, cand.theta, cand.cloth, maps), maps)
+                if sc > best_score:
+                    best, best_score = cand, sc
+                    label = (f'{side} hip {np.degrees(d_hip):+.0f} knee '
+                             f'{np.degrees(d_knee):+.0f} deg')
+        tr.restore(after)
+        if best is None:
+            self.unexplained.append(u)
+            return None
+        self.unexplained.append(self.unexplained_fraction(
+            self._model_masks(best.M_root, best.theta, best.cloth, maps), maps))
+        return best, label
 
     def trial_params(self):
         """Return the TrackerParams of the trial registrations, or None if the tracker's own."""

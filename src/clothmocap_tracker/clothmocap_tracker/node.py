@@ -213,6 +213,11 @@ class TrackerNode(Node):
             description='Whether the trial registrations of the refinement rounds search the '
             'wind too (false: they keep the previous frame\'s wind; the frame\'s own '
             'registration always searches it)'))
+        self.declare_parameter('refine_leg_search', InFrameLoop.LEG_SEARCH, d(
+            description='Within the first refinement round, when much of the images\' '
+            'foreground lies outside the model, register again from each leg lifted and '
+            'lowered (hip and knee flexion) and keep the pose the images\' colour evidence '
+            'prefers (a leg faster than the shape prior)'))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
@@ -254,7 +259,8 @@ class TrackerNode(Node):
                                 trial_passes=self.get_parameter('refine_trial_passes').value,
                                 steady_deg=self.get_parameter('refine_steady_deg').value,
                                 steady_mm=self.get_parameter('refine_steady_mm').value,
-                                trial_wind=self.get_parameter('refine_trial_wind').value)
+                                trial_wind=self.get_parameter('refine_trial_wind').value,
+                                leg_search=self.get_parameter('refine_leg_search').value)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

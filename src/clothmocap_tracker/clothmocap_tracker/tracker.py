@@ -577,7 +577,7 @@ class Tracker:
             good[ci] = mask
         return good, bad
 
-    def track(self, silhouettes, stamp_ns=0, images=None, params=None):
+    def track(self, silhouettes, stamp_ns=0, images=None, params=None, start=None):
         """Track one frame.
 
         Parameters
@@ -591,6 +591,9 @@ class Tracker:
             from the images and this frame's silhouettes are not needed.
         params : TrackerParams, optional
             Used for this call instead of :attr:`params` (a cheaper trial registration).
+        start : tuple (M_root (4, 4), theta (N_JOINTS,)), optional
+            Register from this pose instead of the motion prediction (and pull the joints
+            toward it); ignored before the track has started.
 
         Returns
         -------
@@ -598,14 +601,14 @@ class Tracker:
             Always with a finite pose (the best estimate); doubt or failure in ``outcome``.
         """
         if params is None:
-            return self._track(silhouettes, stamp_ns, images)
+            return self._track(silhouettes, stamp_ns, images, start)
         saved, self.params = self.params, params
         try:
-            return self._track(silhouettes, stamp_ns, images)
+            return self._track(silhouettes, stamp_ns, images, start)
         finally:
             self.params = saved
 
-    def _track(self, silhouettes, stamp_ns, images):
+    def _track(self, silhouettes, stamp_ns, images, start=None):
         """:meth:`track` with :attr:`params`."""
         t0 = time.perf_counter()
         p = self.params
@@ -656,7 +659,11 @@ class Tracker:
                            else 'initialized from the given pose')
             outcome = OUTCOME_REINITIALIZED if index > 0 else OUTCOME_OK
         else:
-            M, th = self._prediction()
+            if start is None:
+                M, th = self._prediction()
+            else:
+                M = np.array(start[0], dtype=np.float64)
+                th = np.clip(np.asarray(start[1], dtype=np.float64), self.lower, self.upper)
             theta_prior = th.copy()
             root_prior = M.copy()
             if cloth is not None:

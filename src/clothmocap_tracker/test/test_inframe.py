@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from clothmocap_core import kinematics as kin
 from clothmocap_tracker import synthetic_scene as ss
 from clothmocap_tracker.inframe import InFrameLoop
 from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -150,3 +151,62 @@ def test_rounds_stop_once_steady():
     # Off, or a lag the rounds still correct: every round.
     assert run(0.0, 0) == [3, 3, 3]
     assert run(1e-6, 7) == [3, 3, 3]
+
+
+def _leg_scene():
+    """A tracker and loop that followed a still subject for five frames."""
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M0, th0 = ss.root_pose(0.1, 0.0, 0.3), np.zeros(kin.N_JOINTS)
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+    tr.reset(initial=(M0, th0))
+    loop = InFrameLoop(tr, rounds=2)
+    rng = np.random.default_rng(3)
+    still = ss.render(rig, subject, M0, th0)
+    for k in range(5):
+        loop.track(still, k * 40_000_000, images=_images(rig, still, rng))
+    return rig, subject, tr, loop, rng, M0, th0, still
+
+
+def test_leg_search_lifts_the_leg_the_silhouettes_left_behind():
+    rig, subject, tr, loop, rng, M0, th0, still = _leg_scene()
+    hip = kin.JOINT_NAMES.index('right_hip_flexion')
+    knee = kin.JOINT_NAMES.index('right_knee_flexion')
+    lift = th0.copy()
+    lift[hip], lift[knee] = np.radians(50.0), np.radians(70.0)
+    truth = ss.render(rig, subject, M0, lift)
+    # The knee came up faster than the prior: the silhouettes show the lifted leg and keep
+    # the shank where the model still is (held by the lagging prior).
+    ghost = {n: np.maximum(still[n], truth[n]) for n in still}
+    images = _images(rig, truth, rng)
+    state = tr.state()
+    res = tr.track(ghost, 5 * 40_000_000)
+    assert np.degrees(abs(res.theta[knee] - lift[knee])) > 40.0     # the stuck minimum
+    after = tr.state()
+    found = loop._leg_search(res, ghost, loop.data_term_maps(images), state,
+                             loop.trial_params())
+    assert found is not None
+    better, label = found
+    assert label.startswith('right hip +')
+    assert np.degrees(abs(better.theta[hip] - lift[hip])) < 12.0
+    assert np.degrees(abs(better.theta[knee] - lift[knee])) < 12.0
+    # The tracker is left as after the frame's registration.
+    assert tr.frame_index == after['frame_index']
+    assert np.array_equal(tr.history[-1][1], after['history'][-1][1])
+
+
+def test_leg_search_keeps_a_fit_that_explains_the_images():
+    rig, subject, tr, loop, rng, M0, th0, still = _leg_scene()
+    state = tr.state()
+    res = tr.track(still, 5 * 40_000_000)
+    n = len(loop.unexplained)
+    maps = loop.data_term_maps(_images(rig, still, rng))
+    assert len(maps) == len(rig.cameras)
+    assert loop._leg_search(res, still, maps, state, loop.trial_params()) is None
+    assert len(loop.unexplained) == min(n + 1, loop.unexplained.maxlen)
+    # Switched off, the loop never searches.
+    off = InFrameLoop(tr, rounds=2, leg_search=False)
+    tr.restore(state)
+    off.track(still, 5 * 40_000_000, images=_images(rig, still, rng))
+    assert not off.leg_replaced and not off.unexplained
+    assert off.leg_counts == {'searched': 0, 'replaced': 0}
