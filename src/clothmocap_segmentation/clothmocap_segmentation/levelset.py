@@ -1107,7 +1107,7 @@ class BackgroundModel:
         d2[~self.known[ys, xs]] = np.inf
         return d2
 
-    def density(self, d2, gain, roi=None):
+    def density(self, d2, gain, roi=None, step=1):
         """Return the per-pixel Gaussian density ``N(I; g mu, g^2 sigma^2)`` (0 where unknown).
 
         Parameters
@@ -1116,13 +1116,15 @@ class BackgroundModel:
             From :meth:`mahalanobis2` on the same window.
         gain : float
         roi : tuple (y0, y1, x0, x1) or None
+        step : int
+            Sub-sampling stride of the window, as given to :meth:`mahalanobis2`.
 
         Returns
         -------
         density : (h, w) float32
             Per unit RGB volume.
         """
-        ys, xs = self._window(roi, 1)
+        ys, xs = self._window(roi, step)
         var = np.float32(gain * gain) * self.var[ys, xs]
         norm = (np.float32(2.0 * np.pi) * var) ** np.float32(-1.5)
         return (norm * np.exp(np.float32(-0.5) * np.minimum(d2, np.float32(200.0)))).astype(
@@ -1400,10 +1402,8 @@ class Segmenter:
             known = bg.known[::step, ::step]
             gain = bg.gain(work_f, known, step, stride=2 * step)
             d2 = bg.mahalanobis2(work_f, gain, step=step)
-            var = np.float32(gain * gain) * bg.var[::step, ::step]
-            norm = (np.float32(2.0 * np.pi) * var) ** np.float32(-1.5)
-            dens = norm * np.exp(np.float32(-0.5) * np.minimum(d2, np.float32(200.0)))
-            bg_dens = (dens.astype(np.float32), np.float32(p.background_weight) * known)
+            bg_dens = (bg.density(d2, gain, step=step),
+                       np.float32(p.background_weight) * known)
         llr = self._data_term(index, bg_dens, self.hist_fg, self.hist_bg)
         return np.clip(llr, -p.llr_clip, p.llr_clip, out=llr)
 
