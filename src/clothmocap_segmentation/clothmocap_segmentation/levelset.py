@@ -1049,8 +1049,8 @@ class BackgroundModel:
         g : float, 1.0 if there is too little evidence
         """
         if step < 1 or stride % step:
-            raise ValueError(f'BackgroundModel.gain: step {step} does not divide the stride '
-                             f'{stride}')
+            raise ValueError(f'BackgroundModel.gain: step {step} must be >= 1 and divide the '
+                             f'stride {stride}')
         s = stride // step
         sel = background[::s, ::s] & self.known[::stride, ::stride]
         if np.count_nonzero(sel) < 50:
@@ -1368,7 +1368,10 @@ class Segmenter:
 
         The per-pixel evidence of the energy's region terms with the densities this segmenter
         has learnt so far (the last frame's histograms and the background model, its cast
-        shadow counted as background everywhere), independent of any shape prior: a caller
+        shadow counted as background everywhere; the exposure gain from every 2 ``step``-th
+        known background pixel, the person's included, where :meth:`segment` takes only those
+        far from the person: a median, barely moved by them), independent of any shape prior:
+        a caller
         can score a model silhouette by the sum of this over the pixels it covers (the region
         energy, up to a constant), which the prior cannot confirm.
 

@@ -32,6 +32,7 @@ import numpy as np
 from clothmocap_core import kinematics as kin
 
 from .projection import project_model
+from .tracker import OUTCOME_DEFECT, OUTCOME_FAILED
 
 
 class InFrameLoop:
@@ -199,34 +200,42 @@ class InFrameLoop:
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
-        trial = self.trial_params()
-        prev = None
-        start = None
-        searched = 0.0
         maps = None
         if self.leg_search and self.workers > 1:
             # The data terms need only the images: on a worker while the first registration
             # runs here.
             maps = self._workers().submit(self.data_term_maps, images)
+        try:
+            return self._rounds(masks, stamp_ns, images, maps)
+        finally:
+            if maps is not None and not maps.done():
+                maps.cancel() or maps.exception()   # never left running into the next frame
+
+    def _rounds(self, masks, stamp_ns, images, maps):
+        """The rounds of :meth:`track` (``maps``: a Future of the data terms, or None)."""
+        tr = self.tracker
+        trial = self.trial_params()
+        prev = None
+        hint = None                 # (start pose, label) of a leg hypothesis
+        searched = 0.0
         for r in range(self.rounds):
             state = tr.state()
-            res = tr.track(masks, stamp_ns, params=trial, start=start)
+            res = tr.track(masks, stamp_ns, params=trial, start=hint and hint[0])
             if trial is None and prev is not None and self._steady(prev, res):
                 self.rounds_done.append(r + 1)
                 res.refined = masks
-                return res          # the tracker keeps this registration's state
-            prev = res
+                return self._noted(res, hint, searched)   # the tracker keeps this state
             if r == 0 and self.leg_search:
                 t0 = time.perf_counter()
                 maps = self.data_term_maps(images) if maps is None else maps.result()
                 found = self._leg_search(res, masks, maps, state, trial)
                 searched = time.perf_counter() - t0
                 if found is not None:
-                    better, label = found
-                    res = better
-                    start = (better.M_root, better.theta)
+                    res, label = found
+                    hint = ((res.M_root, res.theta), label)
                     self.leg_counts['replaced'] += 1
-                    self.leg_replaced.append(better.frame_index)
+                    self.leg_replaced.append(res.frame_index)
+            prev = res
             priors = self.current_priors(res)
             tr.restore(state)
             # A camera missing, rejected or faulted (empty mask) is not segmented again.
@@ -235,13 +244,17 @@ class InFrameLoop:
                     and masks[cam.name].any()]
             for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
                 masks[cam.name] = mask
-        res = tr.track(masks, stamp_ns, start=start)
+        res = tr.track(masks, stamp_ns, start=hint and hint[0])
         self.rounds_done.append(self.rounds + 1)
         res.refined = masks
+        return self._noted(res, hint, searched)
+
+    def _noted(self, res, hint, searched):
+        """Return ``res`` with the leg search's time and, if one was used, its hypothesis."""
         if self.leg_search:
             res.timings['leg_search'] = searched
-        if start is not None:
-            note = f'registered from a leg hypothesis ({label})'
+        if hint is not None:
+            note = f'registered from a leg hypothesis ({hint[1]})'
             res.reason = f'{res.reason}; {note}' if res.reason else note
         return res
 
@@ -333,8 +346,9 @@ class InFrameLoop:
             registration).
         """
         tr = self.tracker
-        if not maps or not np.all(np.isfinite(res.theta)):
-            return None
+        if (not maps or res.outcome in (OUTCOME_FAILED, OUTCOME_DEFECT)
+                or not np.all(np.isfinite(res.theta))):
+            return None         # no registration to improve on (the last pose kept)
         models = self._model_masks(res.M_root, res.theta, res.cloth, maps)
         u = self.unexplained_fraction(models, maps)
         history = list(self.unexplained)

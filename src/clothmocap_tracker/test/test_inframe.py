@@ -153,32 +153,41 @@ def test_rounds_stop_once_steady():
     assert run(1e-6, 7) == [3, 3, 3]
 
 
-def _leg_scene():
-    """A tracker and loop that followed a still subject for five frames."""
+def _leg_scene(**loop_options):
+    """A tracker and loop that followed a still subject for five frames (a static camera)."""
     subject = ss.make_subject()
     rig = ss.make_rig(width=320, height=240, focal=310.0)
     M0, th0 = ss.root_pose(0.1, 0.0, 0.3), np.zeros(kin.N_JOINTS)
     tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
     tr.reset(initial=(M0, th0))
-    loop = InFrameLoop(tr, rounds=2)
-    rng = np.random.default_rng(3)
+    loop = InFrameLoop(tr, rounds=2, **loop_options)
     still = ss.render(rig, subject, M0, th0)
     for k in range(5):
-        loop.track(still, k * 40_000_000, images=_images(rig, still, rng))
-    return rig, subject, tr, loop, rng, M0, th0, still
+        res = loop.track(still, k * 40_000_000, images=_studio(rig, still))
+        assert k == 0 or res.cameras == rig.names     # every refined silhouette usable
+    return rig, subject, tr, loop, M0, th0, still
 
 
-def test_leg_search_lifts_the_leg_the_silhouettes_left_behind():
-    rig, subject, tr, loop, rng, M0, th0, still = _leg_scene()
+def _studio(rig, masks):
+    """:func:`_images` on the same background every frame (one static camera each)."""
+    return _images(rig, masks, np.random.default_rng(3))
+
+
+def _lifted(rig, subject, M0, th0, still):
+    """The right knee pulled up faster than the prior: truth, and silhouettes that show the
+    lifted leg and keep the shank where the model still is (held by the lagging prior)."""
     hip = kin.JOINT_NAMES.index('right_hip_flexion')
     knee = kin.JOINT_NAMES.index('right_knee_flexion')
     lift = th0.copy()
     lift[hip], lift[knee] = np.radians(50.0), np.radians(70.0)
     truth = ss.render(rig, subject, M0, lift)
-    # The knee came up faster than the prior: the silhouettes show the lifted leg and keep
-    # the shank where the model still is (held by the lagging prior).
-    ghost = {n: np.maximum(still[n], truth[n]) for n in still}
-    images = _images(rig, truth, rng)
+    return lift, hip, knee, truth, {n: np.maximum(still[n], truth[n]) for n in still}
+
+
+def test_leg_search_lifts_the_leg_the_silhouettes_left_behind():
+    rig, subject, tr, loop, M0, th0, still = _leg_scene()
+    lift, hip, knee, truth, ghost = _lifted(rig, subject, M0, th0, still)
+    images = _studio(rig, truth)
     state = tr.state()
     res = tr.track(ghost, 5 * 40_000_000)
     assert np.degrees(abs(res.theta[knee] - lift[knee])) > 40.0     # the stuck minimum
@@ -196,17 +205,37 @@ def test_leg_search_lifts_the_leg_the_silhouettes_left_behind():
 
 
 def test_leg_search_keeps_a_fit_that_explains_the_images():
-    rig, subject, tr, loop, rng, M0, th0, still = _leg_scene()
+    rig, subject, tr, loop, M0, th0, still = _leg_scene()
     state = tr.state()
     res = tr.track(still, 5 * 40_000_000)
     n = len(loop.unexplained)
-    maps = loop.data_term_maps(_images(rig, still, rng))
+    maps = loop.data_term_maps(_studio(rig, still))
     assert len(maps) == len(rig.cameras)
     assert loop._leg_search(res, still, maps, state, loop.trial_params()) is None
     assert len(loop.unexplained) == min(n + 1, loop.unexplained.maxlen)
     # Switched off, the loop never searches.
     off = InFrameLoop(tr, rounds=2, leg_search=False)
     tr.restore(state)
-    off.track(still, 5 * 40_000_000, images=_images(rig, still, rng))
+    off.track(still, 5 * 40_000_000, images=_studio(rig, still))
     assert not off.leg_replaced and not off.unexplained
     assert off.leg_counts == {'searched': 0, 'replaced': 0}
+
+
+def test_the_frame_is_registered_from_the_leg_the_images_show():
+    # Through InFrameLoop.track (the data terms on the worker thread): the later rounds and the
+    # frame's own registration start from the hypothesis, and the status says so.
+    finals = {}
+    for on in (True, False):
+        rig, subject, tr, loop, M0, th0, still = _leg_scene(leg_search=on, workers=2)
+        lift, hip, knee, truth, ghost = _lifted(rig, subject, M0, th0, still)
+        res = loop.track(ghost, 5 * 40_000_000, images=_studio(rig, truth))
+        loop.close()
+        finals[on] = np.degrees(np.abs(res.theta[[hip, knee]] - lift[[hip, knee]]))
+        if on:
+            assert loop.leg_counts == {'searched': 1, 'replaced': 1}
+            assert list(loop.leg_replaced) == [res.frame_index]
+            assert 'registered from a leg hypothesis (right hip +' in res.reason
+            assert res.timings['leg_search'] > 0
+        else:
+            assert 'leg hypothesis' not in res.reason
+    assert finals[True].max() < 8.0 and finals[False].max() > 25.0
