@@ -1371,9 +1371,8 @@ class Segmenter:
         shadow counted as background everywhere; the exposure gain from every 2 ``step``-th
         known background pixel, the person's included, where :meth:`segment` takes only those
         far from the person: a median, barely moved by them), independent of any shape prior:
-        a caller
-        can score a model silhouette by the sum of this over the pixels it covers (the region
-        energy, up to a constant), which the prior cannot confirm.
+        a caller can score a model silhouette by the sum of this over the pixels it covers
+        (the region energy, up to a constant), which the prior cannot confirm.
 
         Parameters
         ----------
@@ -1402,13 +1401,23 @@ class Segmenter:
         bg_dens = None
         if bg.any_known and p.background_weight > 0:
             work_f = work.astype(np.float32)
-            known = bg.known[::step, ::step]
-            gain = bg.gain(work_f, known, step, stride=2 * step)
-            d2 = bg.mahalanobis2(work_f, gain, step=step)
-            bg_dens = (bg.density(d2, gain, step=step),
-                       np.float32(p.background_weight) * known)
+            gain = bg.gain(work_f, bg.known[::step, ::step], step, stride=2 * step)
+            bg_dens = self._background_density(work_f, gain, step=step)
         llr = self._data_term(index, bg_dens, self.hist_fg, self.hist_bg)
         return np.clip(llr, -p.llr_clip, p.llr_clip, out=llr)
+
+    def _background_density(self, image, gain, roi=None, step=1, shadow=None):
+        """Return ``(N_bg, w)`` of :meth:`_data_term` on a window of the working image.
+
+        ``image`` is the window ``[y0:y1:step, x0:x1:step]`` (``roi`` None: the whole image);
+        ``shadow`` as in :meth:`BackgroundModel.mahalanobis2`.  ``w`` is
+        ``background_weight`` where the background is known, 0 elsewhere.
+        """
+        bg = self.background
+        d2 = bg.mahalanobis2(image, gain, roi, step, shadow=shadow)
+        ys, xs = bg._window(roi, step)
+        return (bg.density(d2, gain, roi, step),
+                np.float32(self.params.background_weight) * bg.known[ys, xs])
 
     def _estimate(self, phi_r, index_r, hist_fg, hist_bg, fresh):
         """Re-estimate ``p1`` and ``p2`` from the current partition (the EM step).
@@ -1511,9 +1520,8 @@ class Segmenter:
                     # model is not (a contact shadow beside the feet) is a shadow background.
                     shadow = (False if phi0 is None
                               else phi0[y0:y1, x0:x1] < -p.background_margin)
-                d2 = bg.mahalanobis2(work_f[y0:y1, x0:x1], gain, roi, shadow=shadow)
-                bg_dens = (bg.density(d2, gain, roi),
-                           np.float32(p.background_weight) * bg.known[y0:y1, x0:x1])
+                bg_dens = self._background_density(work_f[y0:y1, x0:x1], gain, roi,
+                                                   shadow=shadow)
             phi_r = np.clip(phi_prev[y0:y1, x0:x1], -p.band, p.band)
             if cold:
                 hist_fg, hist_bg = self._estimate(phi_r, index_r, None, None, True)

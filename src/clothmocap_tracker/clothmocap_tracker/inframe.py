@@ -358,7 +358,7 @@ class InFrameLoop:
             return None
         self.leg_counts['searched'] += 1
         base = self.region_score(models, maps)
-        best, best_score = None, base + self.leg_margin * abs(base)
+        best, best_models, best_score = None, None, base + self.leg_margin * abs(base)
         after = tr.state()
         for side in ('left', 'right'):
             hip = kin.JOINT_NAMES.index(f'{side}_hip_flexion')
@@ -369,18 +369,17 @@ class InFrameLoop:
                 th[knee] += d_knee
                 tr.restore(state)
                 cand = tr.track(masks, res.stamp_ns, params=trial, start=(res.M_root, th))
-                sc = self.region_score(
-                    self._model_masks(cand.M_root, cand.theta, cand.cloth, maps), maps)
+                cand_models = self._model_masks(cand.M_root, cand.theta, cand.cloth, maps)
+                sc = self.region_score(cand_models, maps)
                 if sc > best_score:
-                    best, best_score = cand, sc
+                    best, best_models, best_score = cand, cand_models, sc
                     label = (f'{side} hip {np.degrees(d_hip):+.0f} knee '
                              f'{np.degrees(d_knee):+.0f} deg')
         tr.restore(after)
         if best is None:
             self.unexplained.append(u)
             return None
-        self.unexplained.append(self.unexplained_fraction(
-            self._model_masks(best.M_root, best.theta, best.cloth, maps), maps))
+        self.unexplained.append(self.unexplained_fraction(best_models, maps))
         return best, label
 
     def trial_params(self):
