@@ -814,75 +814,90 @@ def resize_mask(mask, size):
     return small > 0.5
 
 
-def _observe_modes_py(obs, outside, inside, colour, var, count, evidence, known, mean, var_out,
-                      match2, rate_cap, sigma_min2, n_stable, n_outside, outside_gain, decay):
+def _observe_modes_py(image, inv_gain, outside, inside, colour, var, count, evidence, known,
+                      mean, var_out, match2, rate_cap, sigma_min2, n_stable, n_outside,
+                      outside_gain, decay):
     """Fused per-pixel update of the stable-colour modes (see :meth:`BackgroundModel.observe`).
 
-    For each pixel: the observation joins the nearest mode within ``match2`` (running mean
-    and variance with rate ``1 / min(count, rate_cap)``, ``count += 1``, ``evidence += outside``)
-    or replaces the weakest mode; observations ``inside`` the person count 1e-3. The
-    background is the mode of highest score
+    For each pixel: the observation ``image * inv_gain`` joins the nearest mode within
+    ``match2`` (running mean and variance with rate ``1 / min(count, rate_cap)``,
+    ``count += 1``, ``evidence += outside``) or replaces the weakest mode; observations
+    ``inside`` the person count 1e-3. The background is the mode of highest score
     ``count + outside_gain * evidence``; it is known once its evidence reaches ``n_outside`` or
     its count ``n_stable``.  The count and evidence of the modes the observation did not join
     are multiplied by ``decay`` (a colour that stopped showing, e.g. a person who stood there
     and left, fades out instead of staying background forever).
+
+    All arithmetic is float32 (the constants below): mixed with float64 literals the compiled
+    loop took 8.3-8.9 ms per 640x480 frame, in float32 5.6 ms (skirt_walking cam2); the
+    nearest mode is found by comparing ``dd_k * den_best < dd_best * den_k`` instead of
+    dividing.
     """
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    third = np.float32(3.0)
+    nine = np.float32(9.0)
+    faint = np.float32(1e-3)
+    fresh_var = np.float32(4.0) * sigma_min2
     h, w, k_modes = count.shape
     for y in range(h):
         for x in range(w):
-            o0 = obs[y, x, 0]
-            o1 = obs[y, x, 1]
-            o2 = obs[y, x, 2]
-            out = 1.0 if outside[y, x] else 0.0
-            seen = 1e-3 if inside[y, x] else 1.0
+            o0 = image[y, x, 0] * inv_gain
+            o1 = image[y, x, 1] * inv_gain
+            o2 = image[y, x, 2] * inv_gain
             best = -1
-            best_nd = 1.0
-            weakest = 0
-            weakest_score = 1e30
+            best_dd = zero
+            best_den = one
             for k in range(k_modes):
-                n = count[y, x, k]
-                score = n + outside_gain * evidence[y, x, k]
-                if score < weakest_score:
-                    weakest_score = score
-                    weakest = k
-                if n <= 0.0:
+                if count[y, x, k] <= zero:
                     continue
                 d0 = o0 - colour[y, x, k, 0]
                 d1 = o1 - colour[y, x, k, 1]
                 d2 = o2 - colour[y, x, k, 2]
-                dd = (d0 * d0 + d1 * d1 + d2 * d2) / 3.0
-                nd = dd / max(match2, 9.0 * var[y, x, k])
-                if nd < best_nd:
+                dd = (d0 * d0 + d1 * d1 + d2 * d2) / third
+                den = max(match2, nine * var[y, x, k])
+                # nearest within the match distance: dd / den < min(1, dd_best / den_best)
+                if dd * best_den < best_dd * den or (best < 0 and dd < den):
                     best = k
-                    best_nd = nd
-            if decay < 1.0:
+                    best_dd = dd
+                    best_den = den
+            if decay < one:
                 for k in range(k_modes):
                     if k != best:
                         count[y, x, k] *= decay
                         evidence[y, x, k] *= decay
+            out = one if outside[y, x] else zero
+            seen = faint if inside[y, x] else one
             if best >= 0:
                 n = count[y, x, best] + seen
-                r = 1.0 / min(max(n, 1.0), rate_cap)
+                r = one / min(max(n, one), rate_cap)
                 d0 = o0 - colour[y, x, best, 0]
                 d1 = o1 - colour[y, x, best, 1]
                 d2 = o2 - colour[y, x, best, 2]
                 colour[y, x, best, 0] += r * d0
                 colour[y, x, best, 1] += r * d1
                 colour[y, x, best, 2] += r * d2
-                dd = (d0 * d0 + d1 * d1 + d2 * d2) / 3.0
+                dd = (d0 * d0 + d1 * d1 + d2 * d2) / third
                 var[y, x, best] = max(var[y, x, best] + r * (dd - var[y, x, best]), sigma_min2)
                 count[y, x, best] = n
                 evidence[y, x, best] += out
             else:
+                weakest = 0
+                weakest_score = count[y, x, 0] + outside_gain * evidence[y, x, 0]
+                for k in range(1, k_modes):
+                    score = count[y, x, k] + outside_gain * evidence[y, x, k]
+                    if score < weakest_score:
+                        weakest_score = score
+                        weakest = k
                 colour[y, x, weakest, 0] = o0
                 colour[y, x, weakest, 1] = o1
                 colour[y, x, weakest, 2] = o2
-                var[y, x, weakest] = 4.0 * sigma_min2
+                var[y, x, weakest] = fresh_var
                 count[y, x, weakest] = seen
                 evidence[y, x, weakest] = out
             top = 0
-            top_score = -1.0
-            for k in range(k_modes):
+            top_score = count[y, x, 0] + outside_gain * evidence[y, x, 0]
+            for k in range(1, k_modes):
                 score = count[y, x, k] + outside_gain * evidence[y, x, k]
                 if score > top_score:
                     top_score = score
@@ -984,8 +999,8 @@ class BackgroundModel:
         """
         if inside is None:
             inside = np.zeros(outside.shape, bool)
-        obs = np.ascontiguousarray(image * np.float32(1.0 / gain), np.float32)
-        _observe_modes(obs, np.ascontiguousarray(outside, np.bool_),
+        _observe_modes(np.ascontiguousarray(image, np.float32), np.float32(1.0 / gain),
+                       np.ascontiguousarray(outside, np.bool_),
                        np.ascontiguousarray(inside, np.bool_), self.mode_colour,
                        self.mode_var, self.mode_count, self.mode_evidence, self.known,
                        self.mean, self.var, np.float32(self.match_sigma ** 2),
