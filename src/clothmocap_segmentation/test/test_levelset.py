@@ -62,6 +62,19 @@ def test_region_histogram_is_a_density():
     assert not ls.region_histogram(idx, np.zeros(idx.shape, np.float32), 8, 1.0).any()
 
 
+@pytest.mark.parametrize('bins, sigma', [(16, 1.0), (8, 0.6), (12, 2.5)])
+def test_smoothed_density_is_the_gaussian_filter_of_the_histogram(bins, sigma):
+    # K_sigma as three matrix products: scipy's 3-D Gaussian filter (zero padding, 3 sigma).
+    from scipy.ndimage import gaussian_filter
+    rng = np.random.default_rng(4)
+    hist = rng.random(bins ** 3) * (rng.random(bins ** 3) < 0.3) * 50.0
+    ref = gaussian_filter(hist.reshape(bins, bins, bins), sigma, mode='constant',
+                          truncate=3.0).ravel()
+    ref = ref / (ref.sum() * (256.0 / bins) ** 3)
+    np.testing.assert_allclose(ls.smoothed_density(hist, bins, sigma), ref, rtol=1e-6,
+                               atol=1e-12 * ref.max())
+
+
 @pytest.mark.parametrize('epsilon', [1.0, 0.7])
 def test_membership_counts_are_the_bincount_of_h_and_one_minus_h(epsilon):
     # The compiled one-pass E step must give exactly the numbers of heaviside + np.bincount,
