@@ -167,7 +167,8 @@ def track_sequence(frames, rig, subject, params, source, stamps_gt, loop_options
             M[index[int(stamp)]] = res.M_root
     return {'theta': theta, 'M': M, 'times': np.array(times), 'outcomes': outcomes,
             'frames': n_frames, 'tracker': tracker,
-            'leg_search': (loop.leg_counts['searched'], loop.leg_counts['replaced'])}
+            'leg_search': (loop.leg_counts['searched'], loop.leg_counts['replaced']),
+            'skipped': loop.skipped}
 
 
 def plot_knees(path, title, gt_theta, runs):
@@ -219,6 +220,9 @@ def report(name, gt, est, nothing, pelvis, fps, first_ms, n_frames, n_gt, extra=
     if searched:
         print(f'  leg search: {searched} frames searched, {replaced} registrations replaced')
     e['leg_search'] = {'searched': searched, 'replaced': replaced}
+    e['skipped'] = int(est.get('skipped', 0))
+    if e['skipped']:
+        print(f'  refinement: {e["skipped"]} camera segmentations skipped (prior steady)')
     e['pass'] = ok
     e['fps'] = fps
     return e

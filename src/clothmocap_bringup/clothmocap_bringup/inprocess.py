@@ -148,12 +148,15 @@ class Pipeline:
         The tracker node's ``refine_trial_wind`` (None: the InFrameLoop default).
     refine_leg_search : bool or None
         The tracker node's ``refine_leg_search`` (None: the InFrameLoop default).
+    refine_skip_fraction : float or None
+        The tracker node's ``refine_skip_fraction`` (None: the InFrameLoop default).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
                  refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
                  refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0,
-                 refine_trial_wind=None, refine_leg_search=None):
+                 refine_trial_wind=None, refine_leg_search=None,
+                 refine_skip_fraction=None):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -172,7 +175,10 @@ class Pipeline:
                                 trial_wind=(InFrameLoop.TRIAL_WIND if refine_trial_wind is None
                                             else refine_trial_wind),
                                 leg_search=(InFrameLoop.LEG_SEARCH if refine_leg_search is None
-                                            else refine_leg_search))
+                                            else refine_leg_search),
+                                skip_fraction=(InFrameLoop.SKIP_FRACTION
+                                               if refine_skip_fraction is None
+                                               else refine_skip_fraction))
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

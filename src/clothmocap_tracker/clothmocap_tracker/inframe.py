@@ -88,6 +88,13 @@ class InFrameLoop:
     leg_margin : float
         A hypothesis replaces the registration when its region score (the data term summed
         over the model's pixels) exceeds the registration's by this fraction.
+    skip_fraction : float
+        A later round does not segment a camera again whose prior differs from the one it
+        was last segmented with in this frame by fewer pixels than this fraction of the
+        prior's area: the same image against (nearly) the same prior gives (nearly) the same
+        silhouette, which is kept.  In shorts_walking the second round's priors differ from
+        the first's by a median 80 px of about 7,000 (1.1 %), its silhouettes from the first
+        round's by 58 px.  0: every round segments every camera.
     trial_wind : bool
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
         candidates each).  False (the default): they drape with the wind the tracker already
@@ -104,6 +111,8 @@ class InFrameLoop:
 
     #: Default of ``leg_search`` (and of the tracker node's ``refine_leg_search``).
     LEG_SEARCH = True
+    #: Default of ``skip_fraction`` (and of the tracker node's ``refine_skip_fraction``).
+    SKIP_FRACTION = 0.008
     #: Stride of the data-term maps on the segmentation's working image.
     SCORE_STEP = 4
 
@@ -111,8 +120,11 @@ class InFrameLoop:
                  trial_passes=TRIAL_PASSES, steady_deg=0.0, steady_mm=10.0,
                  trial_wind=TRIAL_WIND, leg_search=LEG_SEARCH,
                  leg_offsets_deg=((25.0, 30.0), (-25.0, -30.0)), leg_trigger=1.5,
-                 leg_floor=0.03, leg_margin=0.01):
+                 leg_floor=0.03, leg_margin=0.01, skip_fraction=SKIP_FRACTION):
         self.tracker = tracker
+        self.skip_fraction = float(skip_fraction)
+        #: Camera segmentations skipped because their prior had not moved (diagnostics).
+        self.skipped = 0
         self.seg_params = seg_params
         self.rounds = int(rounds)
         self.prior_lambda = float(prior_lambda)
@@ -218,6 +230,7 @@ class InFrameLoop:
         prev = None
         hint = None                 # (start pose, label) of a leg hypothesis
         searched = 0.0
+        used = {}                   # camera name -> prior of its last segmentation
         for r in range(self.rounds):
             state = tr.state()
             res = tr.track(masks, stamp_ns, params=trial, start=hint and hint[0])
@@ -238,16 +251,29 @@ class InFrameLoop:
             prev = res
             priors = self.current_priors(res)
             tr.restore(state)
-            # A camera missing, rejected or faulted (empty mask) is not segmented again.
+            # A camera missing, rejected or faulted (empty mask) is not segmented again, nor
+            # one whose prior barely moved since its last segmentation in this frame.
             jobs = [(cam, images[cam.name], priors[cam.name]) for cam in tr.rig.cameras
                     if images.get(cam.name) is not None and masks.get(cam.name) is not None
                     and masks[cam.name].any()]
+            n_jobs = len(jobs)
+            jobs = [job for job in jobs
+                    if not self._prior_steady(used.get(job[0].name), job[2])]
+            self.skipped += n_jobs - len(jobs)
+            used.update((cam.name, prior) for cam, _, prior in jobs)
             for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
                 masks[cam.name] = mask
         res = tr.track(masks, stamp_ns, start=hint and hint[0])
         self.rounds_done.append(self.rounds + 1)
         res.refined = masks
         return self._noted(res, hint, searched)
+
+    def _prior_steady(self, last, prior):
+        """Whether ``prior`` differs from ``last`` (or None) by under ``skip_fraction``."""
+        if last is None or self.skip_fraction <= 0:
+            return False
+        area = np.count_nonzero(prior)
+        return area > 0 and np.count_nonzero(last != prior) < self.skip_fraction * area
 
     def _noted(self, res, hint, searched):
         """Return ``res`` with the leg search's time and, if one was used, its hypothesis."""

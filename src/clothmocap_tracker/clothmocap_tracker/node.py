@@ -218,6 +218,12 @@ class TrackerNode(Node):
             'foreground lies outside the model, register again from each leg lifted and '
             'lowered (hip and knee flexion) and keep the pose the images\' colour evidence '
             'prefers (a leg faster than the shape prior)'))
+        self.declare_parameter('refine_skip_fraction', InFrameLoop.SKIP_FRACTION, d(
+            description='A later refinement round does not segment a camera again whose '
+            'shape prior differs from the one it was last segmented with in this frame by '
+            'fewer pixels than this fraction of the prior\'s area (its silhouette is kept; '
+            '0: every round segments every camera)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
@@ -260,7 +266,8 @@ class TrackerNode(Node):
                                 steady_deg=self.get_parameter('refine_steady_deg').value,
                                 steady_mm=self.get_parameter('refine_steady_mm').value,
                                 trial_wind=self.get_parameter('refine_trial_wind').value,
-                                leg_search=self.get_parameter('refine_leg_search').value)
+                                leg_search=self.get_parameter('refine_leg_search').value,
+                                skip_fraction=self.get_parameter('refine_skip_fraction').value)
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None

@@ -91,6 +91,7 @@ def _trial_params_seen(garment='none', **loop_options):
         seen.append((p.passes, p.wind_samples))
         return res
     tr.track = recording
+    loop_options.setdefault('skip_fraction', 0.0)   # every round registers new masks
     loop = InFrameLoop(tr, rounds=2, workers=1, **loop_options)
     rng = np.random.default_rng(5)
     for k in range(3):
@@ -239,3 +240,42 @@ def test_the_frame_is_registered_from_the_leg_the_images_show():
         else:
             assert 'leg hypothesis' not in res.reason
     assert finals[True].max() < 8.0 and finals[False].max() > 25.0
+
+
+def test_cameras_whose_prior_stands_still_are_not_segmented_again():
+    # Round 2 segments a camera again only if its prior moved by at least skip_fraction of
+    # its area since round 1; otherwise round 1's silhouette is what the final registration
+    # sees.
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M, th = ss.walk(3)
+    counts = {}
+    for fraction in (0.0, 1.0):
+        tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+        tr.reset(initial=(M[0], th[0]))
+        loop = InFrameLoop(tr, rounds=2, workers=1, leg_search=False, skip_fraction=fraction)
+        calls = []
+        segment = loop._segment
+        loop._segment = lambda cam, image, prior: calls.append(cam.name) or segment(
+            cam, image, prior)
+        for k in range(3):
+            truth = ss.render(rig, subject, M[k], th[k])
+            # The same background in every frame (a static camera).
+            images = _images(rig, truth, np.random.default_rng(3))
+            res = loop.track(_lagging(truth, 0 if k == 0 else 7), k * 40_000_000,
+                             images=images)
+            assert np.all(np.isfinite(res.theta)) and 'silhouette' not in res.reason
+        counts[fraction] = (len(calls), loop.skipped)
+    n = len(rig.cameras)
+    # Frame 0 starts the track from the initial pose; frames 1 and 2 run two rounds each.
+    assert counts[0.0] == (2 * 2 * n, 0)
+    # Any prior differs from the last one by less than its whole area: round 2 skips all.
+    assert counts[1.0] == (2 * n, 2 * n)
+    # The default keeps a camera whose prior moved: the lag of 7 px moves it in round 1.
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+    loop = InFrameLoop(tr)
+    moved = np.zeros((240, 320), np.uint8)
+    moved[100:140, 100:140] = 255
+    assert not loop._prior_steady(moved, np.roll(moved, 7, axis=1))
+    assert loop._prior_steady(moved, moved.copy())
+    assert not loop._prior_steady(None, moved)
