@@ -94,7 +94,9 @@ class InFrameLoop:
         prior's area: the same image against (nearly) the same prior gives (nearly) the same
         silhouette, which is kept.  In shorts_walking the second round's priors differ from
         the first's by a median 80 px of about 7,000 (1.1 %), its silhouettes from the first
-        round's by 58 px.  0: every round segments every camera.
+        round's by 58 px.  0 (the default): every round segments every camera.  At 0.008 the
+        tracker skips 1-79 % of the second round's segmentations (shorts_walking: 6 % faster),
+        but the untuned and real skirts lose up to 0.4 deg (README), so it is off.
     trial_wind : bool
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
         candidates each).  False (the default): they drape with the wind the tracker already
@@ -112,7 +114,7 @@ class InFrameLoop:
     #: Default of ``leg_search`` (and of the tracker node's ``refine_leg_search``).
     LEG_SEARCH = True
     #: Default of ``skip_fraction`` (and of the tracker node's ``refine_skip_fraction``).
-    SKIP_FRACTION = 0.008
+    SKIP_FRACTION = 0.0
     #: Stride of the data-term maps on the segmentation's working image.
     SCORE_STEP = 4
 

@@ -222,7 +222,7 @@ class TrackerNode(Node):
             description='A later refinement round does not segment a camera again whose '
             'shape prior differs from the one it was last segmented with in this frame by '
             'fewer pixels than this fraction of the prior\'s area (its silhouette is kept; '
-            '0: every round segments every camera)',
+            '0, the default: every round segments every camera)',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('refine_workers', 2, d(
             description='Threads segmenting the cameras of a refinement round side by side '

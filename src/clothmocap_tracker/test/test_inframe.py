@@ -271,9 +271,11 @@ def test_cameras_whose_prior_stands_still_are_not_segmented_again():
     assert counts[0.0] == (2 * 2 * n, 0)
     # Any prior differs from the last one by less than its whole area: round 2 skips all.
     assert counts[1.0] == (2 * n, 2 * n)
-    # The default keeps a camera whose prior moved: the lag of 7 px moves it in round 1.
+    # A prior moved by 7 px is not steady at 0.8 %; off (the default) none is.
     tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
-    loop = InFrameLoop(tr)
+    assert not InFrameLoop(tr)._prior_steady(np.full((240, 320), 255, np.uint8),
+                                             np.full((240, 320), 255, np.uint8))
+    loop = InFrameLoop(tr, skip_fraction=0.008)
     moved = np.zeros((240, 320), np.uint8)
     moved[100:140, 100:140] = 255
     assert not loop._prior_steady(moved, np.roll(moved, 7, axis=1))
