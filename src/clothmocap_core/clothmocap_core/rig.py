@@ -15,6 +15,11 @@ import yaml
 
 from .errors import ContractError
 
+try:  # the fixed-point undistortion as one compiled loop; the numpy form gives the same bits
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 MAX_CAMERAS = 8
 
 
@@ -210,6 +215,10 @@ def undistort(xd, yd, D, iterations=8):
     y = yd.copy()
     if not np.any(D):
         return x, y
+    if _undistort_fused is not None and x.dtype == np.float64 and x.ndim == 1:
+        _undistort_fused(np.ascontiguousarray(xd), np.ascontiguousarray(yd), float(k1),
+                         float(k2), float(p1), float(p2), float(k3), int(iterations), x, y)
+        return x, y
     for _ in range(iterations):
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
@@ -218,6 +227,25 @@ def undistort(xd, yd, D, iterations=8):
         x = (xd - dx) / radial
         y = (yd - dy) / radial
     return x, y
+
+
+def _undistort_py(xd, yd, k1, k2, p1, p2, k3, iterations, x, y):
+    """:func:`undistort`'s iteration per point, its float64 operations in the same order."""
+    for i in range(xd.shape[0]):
+        xi = x[i]
+        yi = y[i]
+        for _ in range(iterations):
+            r2 = xi * xi + yi * yi
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dx = 2.0 * p1 * xi * yi + p2 * (r2 + 2.0 * xi * xi)
+            dy = p1 * (r2 + 2.0 * yi * yi) + 2.0 * p2 * xi * yi
+            xi, yi = (xd[i] - dx) / radial, (yd[i] - dy) / radial
+        x[i] = xi
+        y[i] = yi
+
+
+_undistort_fused = (numba.njit(cache=True, nogil=True)(_undistort_py) if numba is not None
+                    else None)
 
 
 def _numbers(where, field_name, value, length):

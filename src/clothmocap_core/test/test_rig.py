@@ -41,6 +41,23 @@ def test_pluecker_lines_contain_the_projected_points():
     np.testing.assert_allclose(np.cross(X, n) - m, 0.0, atol=1e-7)
 
 
+def test_undistort_inverts_opencv_and_its_compiled_loop_gives_the_numpy_bits(monkeypatch):
+    from clothmocap_core import rig as rigmod
+    rng = np.random.default_rng(2)
+    xd, yd = rng.uniform(-0.6, 0.6, 500), rng.uniform(-0.45, 0.45, 500)
+    D = np.array([-0.12, 0.03, 0.001, -0.0005, 0.002])
+    x, y = rigmod.undistort(xd, yd, D)
+    # As OpenCV's undistortPoints (the same fixed-point iteration, its own iteration count).
+    ref = cv2.undistortPoints(np.stack([xd, yd], 1)[:, None], np.eye(3), D).reshape(-1, 2)
+    np.testing.assert_allclose(np.stack([x, y], 1), ref, atol=1e-4)
+    np.testing.assert_allclose(np.stack(rigmod.distort(x, y, D), 1), np.stack([xd, yd], 1),
+                               atol=1e-7)
+    monkeypatch.setattr(rigmod, '_undistort_fused', None)     # the numpy form
+    xn, yn = rigmod.undistort(xd, yd, D)
+    np.testing.assert_array_equal(x, xn)
+    np.testing.assert_array_equal(y, yn)
+
+
 def test_rig_yaml_round_trip(tmp_path):
     rig = Rig([_camera()])
     save_rig(rig, tmp_path / 'rig.yaml')

@@ -236,8 +236,9 @@ def image_contour(camera, mask, scale):
         return ImageContour(small, xy, z, z, z, np.zeros((0, 2)), None)
     u = contour_normals(small, xy)
     full = to_full(xy, scale)
-    n, m = camera.pluecker_lines(full)
-    n2, _ = camera.pluecker_lines(full + u)
+    k = len(full)
+    lines_n, lines_m = camera.pluecker_lines(np.concatenate([full, full + u]))  # one call
+    n, m, n2 = lines_n[:k], lines_m[:k], lines_n[k:]
     a = n2 - n * np.sum(n2 * n, axis=1, keepdims=True)
     a /= np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
     return ImageContour(small, xy, n, m, a, u, ContourGrid(xy))
