@@ -111,9 +111,9 @@ class SegmenterSource:
 
     images = True
 
-    def __init__(self, seq):
+    def __init__(self, seq, params=None):
         from clothmocap_segmentation.levelset import Segmenter
-        self.segs = {c.name: Segmenter(c.width, c.height) for c in seq.rig.cameras}
+        self.segs = {c.name: Segmenter(c.width, c.height, params) for c in seq.rig.cameras}
 
     def __call__(self, frame, priors):
         out = {}
@@ -260,7 +260,7 @@ def run_bag_sequence(seq_dir, args, out):
             def source(frame, priors):
                 return gt_source(frame, priors, names)
         else:
-            source = SegmenterSource(seq)
+            source = SegmenterSource(seq, getattr(args, 'seg_params', None))
 
         def frames():
             for i, item in enumerate(seqio.iter_frames(seq.bag_dir, rig,
@@ -343,6 +343,9 @@ def main(argv=None):
     ap.add_argument('--loop-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override InFrameLoop arguments (rounds, trial_wind, ...; the '
                     'tracker node\'s refine_* parameters)')
+    ap.add_argument('--seg-set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override LevelSetParams fields of every segmentation (the first '
+                    'round\'s and the refinement rounds\', before --refine-seg-set)')
     ap.add_argument('--refine-seg-set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override LevelSetParams fields of the refinement segmentations only '
                     '(e.g. scale=0.5; the first round keeps the segmentation nodes\' defaults)')
@@ -351,10 +354,12 @@ def main(argv=None):
     try:
         args.overrides = parse_overrides(args.set)
         args.loop_options = parse_overrides(args.loop_set)
-        if args.refine_seg_set:
-            from clothmocap_segmentation.levelset import LevelSetParams
+        from clothmocap_segmentation.levelset import LevelSetParams
+        seg_set = parse_overrides(args.seg_set)
+        args.seg_params = LevelSetParams(**seg_set)
+        if args.refine_seg_set or seg_set:
             args.loop_options['seg_params'] = LevelSetParams(
-                **parse_overrides(args.refine_seg_set))
+                **dict(seg_set, **parse_overrides(args.refine_seg_set)))
     except (TypeError, ValueError) as err:
         ap.error(str(err))
     os.makedirs(args.out, exist_ok=True)

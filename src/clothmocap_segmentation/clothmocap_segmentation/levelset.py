@@ -100,6 +100,13 @@ class LevelSetParams:
         Mixing weight of the uniform density in ``p1`` and ``p2`` (outlier floor).
     background_weight : float
         Weight ``w`` of the per-pixel background model in ``p2`` where the model is known.
+    unknown_llr_scale : float
+        Factor on the data term ``log p1 - log p2`` where the background model is unknown
+        (there the colour histograms alone decide, e.g. under a foot that has not moved
+        yet), so that the shape prior weighs more there; 1 = off (the default).  At 0.4 in
+        every segmentation (README): shorts_knee_pulling knee / hip 3.13 / 3.57 -> 2.77 /
+        3.17 deg and the MakeHuman walk's knee 6.73 -> 6.48, but real_skirt_walking 2.89 /
+        2.50 -> 4.01 / 2.74 and the real runs and walks a little worse.
     background_sigma_min : float
         Lower bound of the per-pixel background standard deviation, in intensity levels.
     background_rate : float
@@ -185,6 +192,7 @@ class LevelSetParams:
     hist_blend: float = 0.5
     uniform_floor: float = 0.02
     background_weight: float = 0.9
+    unknown_llr_scale: float = 1.0
     background_sigma_min: float = 3.0
     background_rate: float = 0.05
     background_margin: float = 3.0
@@ -216,6 +224,7 @@ class LevelSetParams:
         'time_step': (0.01, 1.0), 'llr_clip': (0.1, 50.0), 'em_every': (1, 1000),
         'reinit_every': (1, 1000), 'hist_blend': (0.0, 1.0), 'uniform_floor': (1e-6, 0.5),
         'background_weight': (0.0, 1.0), 'background_sigma_min': (0.1, 64.0),
+        'unknown_llr_scale': (0.0, 1.0),
         'background_rate': (0.0, 1.0), 'background_margin': (0.0, 64.0),
         'change_threshold': (0.1, 1000.0), 'min_area': (0.0, 0.5), 'max_area': (0.01, 1.0),
         'fault_fraction': (0.0, 1.0), 'track_reach': (1.0, 200.0), 'background_every': (1, 100),
@@ -1383,13 +1392,25 @@ class Segmenter:
                           np.ascontiguousarray(w, np.float32), True, p2)
             np.log(p2, out=p2)
             _llr_fused(index_r, log_density_table(hist_fg, f), p2)
-            return p2
+            return self._scale_unknown(p2, bg_dens)
         log_p1 = log_region_density(hist_fg, index_r, f)
         p2 = (1.0 - f) * hist_bg[index_r] + np.float32(f * UNIFORM_DENSITY)
         if bg_dens is not None:
             value, w = bg_dens
             p2 = (1.0 - w) * p2 + w * value
-        return (log_p1 - np.log(p2)).astype(np.float32)
+        return self._scale_unknown((log_p1 - np.log(p2)).astype(np.float32), bg_dens)
+
+    def _scale_unknown(self, llr, bg_dens):
+        """Apply ``unknown_llr_scale`` to ``llr`` where the background model is unknown."""
+        k = self.params.unknown_llr_scale
+        if k == 1.0:
+            return llr
+        k = np.float32(k)
+        if bg_dens is None:
+            llr *= k
+        else:
+            llr[bg_dens[1] <= 0] *= k
+        return llr
 
     def data_term(self, image, step=2):
         """Return the data term ``log p1 - log p2`` of a whole frame, clipped to ``llr_clip``.

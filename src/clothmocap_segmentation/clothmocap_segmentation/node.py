@@ -41,6 +41,8 @@ LEVELSET_PARAMETERS = {
     'hist_sigma': 'histogram smoothing sigma in bins',
     'band': 'narrow band half width (working pixels)',
     'background_weight': 'weight of the per-pixel background model in p2',
+    'unknown_llr_scale': 'factor on the data term where the background model is '
+                         'unknown (colour histograms only); 1 = off',
     'background_rate': 'learning rate of the background model',
     'background_online': 'learn the background model online from background pixels',
     'shadow_min': 'darkest shadow (factor of the background colour) taken as background '

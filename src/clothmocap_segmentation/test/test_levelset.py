@@ -468,3 +468,23 @@ def test_exposure_gain_on_a_subsampled_grid_equals_the_full_one():
     assert abs(bg.gain(image[::4, ::4], outside[::4, ::4], 4, stride=8) - g1) < 0.02
     with pytest.raises(ValueError):
         bg.gain(image[::3, ::3], outside[::3, ::3], 3)
+
+
+def test_unknown_llr_scale_weakens_the_data_term_only_where_the_background_is_unknown():
+    h, w = 60, 80
+    rng = np.random.default_rng(3)
+    index = rng.integers(0, 16 ** 3, (h, w)).astype(np.int32)
+    hist_fg = rng.random(16 ** 3).astype(np.float32) / 16 ** 3 * 4
+    hist_bg = rng.random(16 ** 3).astype(np.float32) / 16 ** 3 * 4
+    known = np.zeros((h, w), bool)
+    known[:, w // 2:] = True
+    bg_dens = (rng.random((h, w)).astype(np.float32) * 1e-5,
+               np.float32(0.9) * known.astype(np.float32))
+    off = ls.Segmenter(w, h, ls.LevelSetParams(unknown_llr_scale=1.0))
+    on = ls.Segmenter(w, h, ls.LevelSetParams(unknown_llr_scale=0.4))
+    for dens in (bg_dens, None):
+        a = off._data_term(index, dens, hist_fg, hist_bg)
+        b = on._data_term(index, dens, hist_fg, hist_bg)
+        weak = ~known if dens is not None else np.ones((h, w), bool)
+        np.testing.assert_allclose(b[weak], np.float32(0.4) * a[weak], rtol=1e-6)
+        np.testing.assert_array_equal(b[~weak], a[~weak])
