@@ -1372,7 +1372,8 @@ class Segmenter:
         """Return ``log p1 - log p2`` per pixel for given region histograms.
 
         ``p1 = (1 - f) h1 + f U`` and ``p2 = w N_bg + (1 - w) ((1 - f) h2 + f U)`` with the
-        uniform floor ``f`` and the background model weight ``w`` (0 where it is unknown).
+        uniform floor ``f`` and the background model weight ``w`` (0 where it is unknown);
+        where ``w`` is 0 the result is multiplied by ``unknown_llr_scale``.
 
         Returns
         -------
