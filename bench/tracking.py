@@ -260,7 +260,7 @@ def run_bag_sequence(seq_dir, args, out):
             def source(frame, priors):
                 return gt_source(frame, priors, names)
         else:
-            source = SegmenterSource(seq, getattr(args, 'seg_params', None))
+            source = SegmenterSource(seq, args.seg_params)
 
         def frames():
             for i, item in enumerate(seqio.iter_frames(seq.bag_dir, rig,
