@@ -172,6 +172,10 @@ class TrackerNode(Node):
             description='Prior pulling hip rotation toward 0 (0: off); it resolves the '
             'trade-off of both hip rotations against the pelvis heading',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('knee_extension_weight', defaults.knee_extension_weight, d(
+            description='One-sided prior pulling a hyperextended knee (flexion < 0) toward 0 '
+            '(0: off); a straight standing knee barely shows in the silhouettes',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
             description='Robust weight scale of the feet correspondences, px (0: off); '
             'lowers the pull of contact shadows and floor-coloured shoes',
@@ -255,6 +259,8 @@ class TrackerNode(Node):
                                    'predicted_tilt_weight').value,
                                hip_rotation_neutral=self.get_parameter(
                                    'hip_rotation_neutral').value,
+                               knee_extension_weight=self.get_parameter(
+                                   'knee_extension_weight').value,
                                foot_sigma_px=self.get_parameter('foot_sigma_px').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)

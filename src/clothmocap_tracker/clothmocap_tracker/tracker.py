@@ -132,6 +132,14 @@ class TrackerParams:
     hip_rotation_knee_deg : float
         If > 0, the prior fades with knee flexion as ``exp(-(knee / this)^2)`` (a bent knee
         swings the shank sideways with one hip's rotation); 0 keeps it constant.
+    knee_extension_weight : float
+        Weight of a one-sided prior pulling a knee toward 0 while it is hyperextended
+        (flexion below 0; m^2/rad^2 like ``solve.prior_weight``; 0 = off); a bent knee is not
+        affected.  Standing straight, a knee's flexion barely shows in the silhouettes, and in
+        the knee-pulling standing starts both knees drifted to their -5 deg limit within a
+        few frames.  At 1e-3 (the default) ``shorts_knee_pulling``'s knee / hip RMS are
+        3.13 / 3.57 -> 2.72 / 3.41 deg, ``skirt_knee_pulling``'s 3.49 / 4.50 -> 3.12 / 4.34,
+        and no sequence of the suite loses more than 0.12 deg (README).
     foot_sigma_px : float
         If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
         distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
@@ -191,6 +199,7 @@ class TrackerParams:
     cloth_sigma_px: float = 1.5
     hip_rotation_neutral: float = 3e-4
     hip_rotation_knee_deg: float = 0.0
+    knee_extension_weight: float = 1e-3
     foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
@@ -471,19 +480,22 @@ class Tracker:
         return M, th, cloth, it, converged, views
 
     def _with_neutral(self, solve, th):
-        """Return ``solve`` with the hip-rotation prior toward 0 for the current knees.
+        """Return ``solve`` with the priors toward 0 for the current joint angles.
 
-        Weight ``hip_rotation_neutral``, faded as ``exp(-(knee / hip_rotation_knee_deg)^2)``
-        if that scale is > 0 (see :class:`TrackerParams`).
+        Hip rotation: weight ``hip_rotation_neutral``, faded as
+        ``exp(-(knee / hip_rotation_knee_deg)^2)`` if that scale is > 0; a knee below 0:
+        ``knee_extension_weight`` (see :class:`TrackerParams`).
         """
         p = self.params
-        if p.hip_rotation_neutral <= 0:
+        if p.hip_rotation_neutral <= 0 and p.knee_extension_weight <= 0:
             return solve
         gate = np.ones(2)
         if p.hip_rotation_knee_deg > 0:
             gate = np.exp(-(th[self._knee] / math.radians(p.hip_rotation_knee_deg)) ** 2)
         nw = np.zeros(kin.N_JOINTS)
         nw[self._hip_rot] = p.hip_rotation_neutral * gate
+        if p.knee_extension_weight > 0:
+            nw[self._knee] = np.where(th[self._knee] < 0.0, p.knee_extension_weight, 0.0)
         return dataclasses.replace(solve, neutral_weight=nw)
 
     def _iou(self, view, cont):

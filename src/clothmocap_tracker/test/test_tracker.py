@@ -252,6 +252,33 @@ def test_predicted_tilt_prior_holds_the_pelvis_while_a_thigh_lifts(scene):
     assert tilt[5e-3] < 0.5 * tilt[0.0] and right_hip[5e-3] < 2.0
 
 
+def test_knee_extension_prior_is_one_sided(scene):
+    """``knee_extension_weight`` pulls a hyperextended knee toward 0 and leaves a bent one.
+
+    Silhouettes drawn with both knees at -5 deg (the limit, where the knee-pulling standing
+    start drifts to) or bent 30 deg, tracked from the true pose.
+    """
+    s, rig = scene
+    M = ss.root_pose(0.1, -0.1, 0.5)
+    knees = [3, 8]
+    est = {}
+    for knee_deg in (-5.0, 30.0):
+        th = np.zeros(kin.N_JOINTS)
+        th[0], th[5] = 0.2, 0.1
+        th[knees] = math.radians(knee_deg)
+        sil = ss.render(rig, s, M, th)
+        for weight in (0.0, 1e-3):
+            tr = Tracker(rig, s, TrackerParams(scale=1.0, knee_extension_weight=weight))
+            tr.reset(initial=(M, th))
+            for i in range(3):
+                res = tr.track(sil, 1000 * i)
+            est[knee_deg, weight] = np.degrees(res.theta[knees])
+    assert np.allclose(est[-5.0, 0.0], -5.0, atol=0.3)
+    assert (est[-5.0, 1e-3] > -5.0 + 1.0).all()          # pulled toward 0
+    assert np.allclose(est[30.0, 0.0], 30.0, atol=1.5)
+    assert np.allclose(est[30.0, 1e-3], est[30.0, 0.0], atol=1e-9)   # untouched
+
+
 def test_lost_track_is_recovered_and_reported(scene):
     """A track thrown off (wrong place, heading turned) is re-initialized, not kept."""
     from clothmocap_tracker.tracker import OUTCOME_REINITIALIZED
