@@ -260,11 +260,12 @@ def test_knee_extension_prior_is_one_sided(scene):
     """
     s, rig = scene
     M = ss.root_pose(0.1, -0.1, 0.5)
-    knees = [3, 8]
+    knees = [kin.JOINT_NAMES.index(f'{side}_knee_flexion') for side in ('left', 'right')]
+    hips = [kin.JOINT_NAMES.index(f'{side}_hip_flexion') for side in ('left', 'right')]
     est = {}
     for knee_deg in (-5.0, 30.0):
         th = np.zeros(kin.N_JOINTS)
-        th[0], th[5] = 0.2, 0.1
+        th[hips] = 0.2, 0.1
         th[knees] = math.radians(knee_deg)
         sil = ss.render(rig, s, M, th)
         for weight in (0.0, 1e-3):
