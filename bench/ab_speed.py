@@ -7,8 +7,10 @@ frame by frame on the same images (which of the two goes first alternates too), 
 of this machine's speed between runs (the same configuration has measured 382 and 512 ms per
 frame in two runs) hits both alike.
 Configuration A is the defaults plus ``--a-*`` overrides, B the defaults plus ``--b-*``;
-without options B has full trial registrations (``refine_trial_passes`` 0: as many passes
-as the frame's own registration; the default is one).  Printed: median and mean
+without options the two are the same (an A/A run: the estimates must be equal).  (Until
+session 18 B's ``refine_trial_passes`` defaulted to 0, full trial registrations, so an A/B of
+anything else also compared the trial passes unless ``--b-trial-passes 1`` was given.)
+Printed: median and mean
 segmentation and tracker time per frame of each (the first ``--warmup`` frames, start-up and
 initialization, not counted), B relative to A, and the largest difference of the estimates
 (0 when B should give the same answer).
@@ -16,8 +18,7 @@ initialization, not counted), B relative to A, and the largest difference of the
 Usage::
 
     python bench/ab_speed.py [SEQ] [--frames 40] [--b-trial-passes 0]
-    python bench/ab_speed.py bags/shorts_knee_bending --b-tracker-set wind_samples=0 \
-        --b-trial-passes 1
+    python bench/ab_speed.py bags/shorts_knee_bending --b-tracker-set wind_samples=0
 """
 
 import argparse
@@ -83,9 +84,9 @@ def main(argv=None):
                         'only (after the --seg-set ones)')
         ap.add_argument(f'--{side}-tracker-set', nargs='*', default=[], metavar='NAME=VALUE',
                         help=f'TrackerParams overrides of {side.upper()}')
-        ap.add_argument(f'--{side}-trial-passes', type=int, default=None if side == 'a' else 0,
+        ap.add_argument(f'--{side}-trial-passes', type=int, default=None,
                         help='refine_trial_passes (0: as the frame\'s own registration; '
-                        'default: the tracker node\'s for A, 0 for B)')
+                        'default: the tracker node\'s)')
         ap.add_argument(f'--{side}-workers', type=int, default=2, help='refine_workers')
         ap.add_argument(f'--{side}-trial-wind', type=int, choices=(0, 1), default=None,
                         help='refine_trial_wind (default: the tracker node\'s)')
