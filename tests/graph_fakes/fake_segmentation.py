@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import Image
 
@@ -22,8 +22,11 @@ def main():
     args = p.parse_args(remove_ros_args(sys.argv)[1:])
     rclpy.init()
     node = rclpy.create_node('segmentation')
+    # The real node's QoS (transient local): the recorder may match this publisher only
+    # after the first frames, and must still receive them.
     pub = node.create_publisher(Image, 'silhouette',
-                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
     count = [0]
 
     def on_image(msg):

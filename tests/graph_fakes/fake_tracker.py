@@ -14,7 +14,7 @@ import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from clothmocap_msgs.msg import ClothMesh, TrackingStatus
@@ -36,12 +36,15 @@ def main():
     rclpy.init()
     node = rclpy.create_node('tracker')
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    # The real tracker's output QoS (transient local, see fake_segmentation.py).
+    out_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
     pubs = {
-        'js': node.create_publisher(JointState, '/joint_states', qos),
-        'root': node.create_publisher(PoseStamped, '/root_pose', qos),
-        'mesh': node.create_publisher(ClothMesh, '/cloth_mesh', qos),
-        'marker': node.create_publisher(Marker, '/cloth_marker', qos),
-        'status': node.create_publisher(TrackingStatus, '/tracking_status', qos),
+        'js': node.create_publisher(JointState, '/joint_states', out_qos),
+        'root': node.create_publisher(PoseStamped, '/root_pose', out_qos),
+        'mesh': node.create_publisher(ClothMesh, '/cloth_mesh', out_qos),
+        'marker': node.create_publisher(Marker, '/cloth_marker', out_qos),
+        'status': node.create_publisher(TrackingStatus, '/tracking_status', out_qos),
     }
     priors = {c: node.create_publisher(Image, f'/{c}/shape_prior', qos) for c in args.cameras}
     pending = {}
