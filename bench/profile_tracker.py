@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from clothmocap_bringup.inprocess import Pipeline
+from clothmocap_bringup.inprocess import parse_overrides, Pipeline
 from clothmocap_core.sequence import load_sequence, read_ground_truth
 from clothmocap_segmentation import levelset
 from clothmocap_tracker import draping, inframe, pose, projection, tracker
@@ -127,6 +127,7 @@ def run(args, timer=None):
     gi = {int(t): k for k, t in enumerate(gt['stamps'])}
     pipeline = Pipeline(
         seq, seg_params=dataclasses.replace(levelset.LevelSetParams(), prior_lambda=args.lambda1),
+        tracker_params=tracker.TrackerParams(**parse_overrides(args.set)),
         refine_rounds=args.rounds - 1, refine_prior_lambda=args.lambda2,
         refine_workers=args.workers)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
@@ -182,6 +183,8 @@ def main():
     ap.add_argument('--workers', type=int, default=1,
                     help='threads of the refinement rounds (the tracker node\'s '
                     'refine_workers); more than 1 needs --no-stages')
+    ap.add_argument('--set', nargs='*', default=[], metavar='NAME=VALUE',
+                    help='override TrackerParams fields (as bench/tracking.py)')
     ap.add_argument('--clock', choices=('cpu', 'wall'), default='cpu',
                     help='stage times as CPU time of the thread (default; robust on a shared '
                     'machine) or wall clock')
