@@ -176,6 +176,10 @@ class TrackerNode(Node):
             description='One-sided prior pulling a hyperextended knee (flexion < 0) toward 0 '
             '(0: off); a straight standing knee barely shows in the silhouettes',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('ankle_neutral', defaults.ankle_neutral, d(
+            description='Prior pulling an ankle toward 0, gated by how much of the foot the '
+            'silhouettes lack (0: off); for shoes the colour of the floor, e.g. 3e-2',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
             description='Robust weight scale of the feet correspondences, px (0: off); '
             'lowers the pull of contact shadows and floor-coloured shoes',
@@ -261,6 +265,7 @@ class TrackerNode(Node):
                                    'hip_rotation_neutral').value,
                                knee_extension_weight=self.get_parameter(
                                    'knee_extension_weight').value,
+                               ankle_neutral=self.get_parameter('ankle_neutral').value,
                                foot_sigma_px=self.get_parameter('foot_sigma_px').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)

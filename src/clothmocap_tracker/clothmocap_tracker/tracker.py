@@ -140,6 +140,19 @@ class TrackerParams:
         few frames.  At 1e-3 (the default) ``shorts_knee_pulling``'s knee / hip RMS are
         3.13 / 3.57 -> 2.72 / 3.41 deg, ``skirt_knee_pulling``'s 3.49 / 4.50 -> 3.12 / 4.34,
         and no sequence of the suite loses more than 0.12 deg (README).
+    ankle_neutral : float
+        Weight of a prior pulling an ankle toward 0 (m^2/rad^2 like ``solve.prior_weight``;
+        0 = off), scaled by the square of the fraction of that foot's model contour with no
+        image contour within ``foot_sigma_px`` (at least 1 px; all cameras; a foot with no
+        contour in any view counts as unseen): it holds only a foot the silhouettes lose.
+        White shoes on a light floor drop out of the segmentation (the MakeHuman walk: the
+        ankles ran to their limits, 17-20 deg RMS, and took the knees and hips with them);
+        a constant prior holds them but biases every real ankle (at 1e-3 the real 60 fps
+        run's knee 2.26 -> 4.13 deg), the gated one does not.  Off by default: at 3e-2 the
+        MakeHuman knee / hip RMS are 6.38 / 5.41 -> 4.06 / 4.58 deg and the real sequences
+        keep or gain, but a foot merely misplaced counts as unseen too, and two fragile
+        tracks lose (skirt_walking's hip 4.35 -> 5.03 deg, ``tests/test_faults.py``'s dark
+        camera 7.2 deg where 5.3 is allowed; README, "The unseen feet").
     foot_sigma_px : float
         If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
         distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
@@ -200,6 +213,7 @@ class TrackerParams:
     hip_rotation_neutral: float = 3e-4
     hip_rotation_knee_deg: float = 0.0
     knee_extension_weight: float = 1e-3
+    ankle_neutral: float = 0.0
     foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
@@ -292,6 +306,7 @@ class Tracker:
         names = kin.JOINT_NAMES
         self._hip_rot = np.array([names.index(f'{s}_hip_rotation') for s in ('left', 'right')])
         self._knee = np.array([names.index(f'{s}_knee_flexion') for s in ('left', 'right')])
+        self._ankle = np.array([names.index(f'{s}_ankle_flexion') for s in ('left', 'right')])
         # Vertices of the feet (the floor keeps them from sinking into shadows).
         self.segment_index = [np.nonzero(self.subject.segment == s)[0]
                               for s in range(len(kin.SEGMENTS))]
@@ -439,6 +454,7 @@ class Tracker:
             corr = concat(parts)
             if len(corr) < 12:
                 break
+            unseen = self._feet_unseen(views, contours) if p.ankle_neutral > 0 else None
             c = posemod.root_center(self.subject, M)
             H, g, cost = posemod.normal_equations(corr, M, th, self.subject.twists, c,
                                                   solve or p.solve, axes=(w_axes, q_axes))
@@ -465,7 +481,7 @@ class Tracker:
                 H += Hu
                 g += gu
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
-                                    self._with_neutral(solve or p.solve, th))
+                                    self._with_neutral(solve or p.solve, th, unseen))
             M, th = posemod.apply_step(M, th, dx, c)
             th = np.clip(th, self.lower, self.upper)
             if cloth is not None:
@@ -479,7 +495,35 @@ class Tracker:
                 break
         return M, th, cloth, it, converged, views
 
-    def _with_neutral(self, solve, th):
+    def _feet_unseen(self, views, contours):
+        """Return per foot (left, right) the fraction of its model contour the images lack.
+
+        A model contour pixel of a foot counts as seen when an image contour pixel lies within
+        ``foot_sigma_px`` (full resolution) of it; a foot with no model contour pixel in any
+        view (hidden) is unseen (1.0).
+
+        Returns
+        -------
+        (2,) float64 in [0, 1]
+        """
+        p = self.params
+        near = p.scale * max(p.foot_sigma_px, 1.0)
+        seen = np.zeros(2)
+        total = np.zeros(2)
+        for ci, (cam, cont) in contours.items():
+            view = views.get(ci)
+            if view is None or cont.grid is None or not len(view.contour):
+                continue
+            for k, seg in enumerate((kin.LEFT_FOOT, kin.RIGHT_FOOT)):
+                on = view.segment == seg
+                n = np.count_nonzero(on)
+                if n:
+                    d, _ = cont.grid.query(view.contour[on], max_distance=near)
+                    seen[k] += np.count_nonzero(d <= near)
+                    total[k] += n
+        return 1.0 - seen / np.maximum(total, 1.0)
+
+    def _with_neutral(self, solve, th, feet_unseen=None):
         """Return ``solve`` with the priors toward 0 for the current joint angles.
 
         Hip rotation: weight ``hip_rotation_neutral``, faded as
@@ -487,13 +531,16 @@ class Tracker:
         ``knee_extension_weight`` (see :class:`TrackerParams`).
         """
         p = self.params
-        if p.hip_rotation_neutral <= 0 and p.knee_extension_weight <= 0:
+        if (p.hip_rotation_neutral <= 0 and p.knee_extension_weight <= 0
+                and p.ankle_neutral <= 0):
             return solve
         gate = np.ones(2)
         if p.hip_rotation_knee_deg > 0:
             gate = np.exp(-(th[self._knee] / math.radians(p.hip_rotation_knee_deg)) ** 2)
         nw = np.zeros(kin.N_JOINTS)
         nw[self._hip_rot] = p.hip_rotation_neutral * gate
+        if feet_unseen is not None:
+            nw[self._ankle] = p.ankle_neutral * feet_unseen ** 2
         if p.knee_extension_weight > 0:
             nw[self._knee] = np.where(th[self._knee] < 0.0, p.knee_extension_weight, 0.0)
         return dataclasses.replace(solve, neutral_weight=nw)

@@ -207,7 +207,8 @@ def test_foot_weight_resists_a_contact_shadow(scene):
     err = {}
     for name, sil in views.items():
         for sigma in (0.0, 6.0):
-            tr = Tracker(rig, s, TrackerParams(scale=1.0, foot_sigma_px=sigma))
+            # The ankle prior is gated by foot_sigma_px too: off, to see the weight alone.
+            tr = Tracker(rig, s, TrackerParams(scale=1.0, foot_sigma_px=sigma, ankle_neutral=0.0))
             tr.reset(initial=(M, th))
             for i in range(4):
                 res = tr.track(sil, 1000 * i)
@@ -323,3 +324,39 @@ def test_box_like_silhouettes_do_not_initialize(scene):
     pel = np.asarray(s.joints['pelvis'])
     assert np.linalg.norm(res.M_root[:3, :3] @ pel + res.M_root[:3, 3]
                           - (M[:3, :3] @ pel + M[:3, 3])) < 0.03
+
+
+def test_ankle_prior_holds_only_an_unseen_foot(scene):
+    """``ankle_neutral`` brings an ankle the silhouettes do not show to 0, and leaves a seen one.
+
+    Silhouettes drawn at ankles of 15 deg, tracked from ankles at 25 deg for three frames:
+    with the feet cut off the silhouettes (a shoe the colour of the floor) the ankles stay
+    wherever the legs' contours leave them, and only the prior brings them to 0; with the
+    feet in view the prior, gated by how much of the feet the images show, is off.
+    """
+    s, rig = scene
+    M = ss.root_pose(0.1, -0.1, 0.5)
+    ankles = [kin.JOINT_NAMES.index(f'{side}_ankle_flexion') for side in ('left', 'right')]
+    th = np.zeros(kin.N_JOINTS)
+    th[ankles] = math.radians(15.0)
+    start = th.copy()
+    start[ankles] = math.radians(25.0)
+    sil = ss.render(rig, s, M, th)
+    # The same silhouettes without the feet's faces.
+    on_feet = np.isin(s.segment, [kin.LEFT_FOOT, kin.RIGHT_FOOT])
+    F = s.faces[~on_feet[s.faces].any(axis=1)]
+    V = s.pose(M, th)
+    feetless = {c.name: ss.silhouette(c, V, F) for c in rig.cameras}
+    weight = 3e-2
+    est = {}
+    for feet in ('seen', 'cut'):
+        for w in (0.0, weight):
+            tr = Tracker(rig, s, TrackerParams(scale=1.0, ankle_neutral=w))
+            tr.reset(initial=(M, start))
+            for i in range(3):
+                res = tr.track(sil if feet == 'seen' else feetless, 1000 * i)
+            est[feet, w] = np.degrees(res.theta[ankles])
+    assert (est['cut', 0.0] > 4.0).all()                # nothing pulls them toward 0
+    assert (np.abs(est['cut', weight]) < 1.0).all()     # the prior does
+    assert (est['seen', 0.0] > 8.0).all()
+    assert np.allclose(est['seen', weight], est['seen', 0.0], atol=0.05)
