@@ -178,7 +178,7 @@ class TrackerNode(Node):
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('ankle_neutral', defaults.ankle_neutral, d(
             description='Prior pulling an ankle toward 0, gated by how much of the foot the '
-            'silhouettes lack (0: off); for shoes the colour of the floor, e.g. 3e-2',
+            'silhouettes lack (0: off); holds shoes the colour of the floor',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
         self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
             description='Robust weight scale of the feet correspondences, px (0: off); '

@@ -144,15 +144,16 @@ class TrackerParams:
         Weight of a prior pulling an ankle toward 0 (m^2/rad^2 like ``solve.prior_weight``;
         0 = off), scaled by the square of the fraction of that foot's model contour with no
         image contour within ``foot_sigma_px`` (at least 1 px; all cameras; a foot with no
-        contour in any view counts as unseen): it holds only a foot the silhouettes lose.
-        White shoes on a light floor drop out of the segmentation (the MakeHuman walk: the
-        ankles ran to their limits, 17-20 deg RMS, and took the knees and hips with them);
-        a constant prior holds them but biases every real ankle (at 1e-3 the real 60 fps
-        run's knee 2.26 -> 4.13 deg), the gated one does not.  Off by default: at 3e-2 the
-        MakeHuman knee / hip RMS are 6.38 / 5.41 -> 4.06 / 4.58 deg and the real sequences
-        keep or gain, but a foot merely misplaced counts as unseen too, and two fragile
-        tracks lose (skirt_walking's hip 4.35 -> 5.03 deg, ``tests/test_faults.py``'s dark
-        camera 7.2 deg where 5.3 is allowed; README, "The unseen feet").
+        contour in any view counts as unseen), measured where the last registration ended
+        (:attr:`Tracker.feet_unseen`): it holds only a foot the silhouettes lose.  White
+        shoes on a light floor drop out of the segmentation (the MakeHuman walk: the ankles
+        ran to their limits, 17-20 deg RMS, and took the knees and hips with them); a
+        constant prior holds them but biases every real ankle (at 1e-3 the real 60 fps run's
+        knee 2.26 -> 4.13 deg).  Gated at each iteration instead of by the last result, it
+        also pulled feet that were only misplaced early in a registration (skirt_walking's
+        hip 4.35 -> 5.03 deg).  At 3e-2 (the default) MakeHuman's knee / hip RMS are 6.38 /
+        5.41 -> 5.04 / 5.19 deg and no sequence of the suite loses more than 0.09 deg
+        (README, "The unseen feet").
     foot_sigma_px : float
         If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
         distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
@@ -213,7 +214,7 @@ class TrackerParams:
     hip_rotation_neutral: float = 3e-4
     hip_rotation_knee_deg: float = 0.0
     knee_extension_weight: float = 1e-3
-    ankle_neutral: float = 0.0
+    ankle_neutral: float = 3e-2
     foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
@@ -335,6 +336,9 @@ class Tracker:
     def reset(self, initial=None):
         """Forget the track; ``initial = (M_root, theta)`` overrides automatic initialization."""
         self.frame_index = 0
+        #: (2,) per foot (left, right): the fraction of its model contour the images lacked
+        #: where the last registration ended (:meth:`_feet_unseen`; gates ``ankle_neutral``).
+        self.feet_unseen = np.zeros(2)
         self.defects = 0
         self.history = []          # [(M_root, theta)] of the last frames
         self.cloth = None
@@ -419,6 +423,7 @@ class Tracker:
         converged = False
         it = 0
         views = {}
+        unseen = None
         for it in range(1, n_iter + 1):
             w_axes, q_axes, T = posemod.world_joint_axes(M, th, self.subject.twists)
             V, F, S = self.posed_model(M, th, cloth, T)
@@ -454,7 +459,8 @@ class Tracker:
             corr = concat(parts)
             if len(corr) < 12:
                 break
-            unseen = self._feet_unseen(views, contours) if p.ankle_neutral > 0 else None
+            if p.ankle_neutral > 0:
+                unseen = self._feet_unseen(views, contours)
             c = posemod.root_center(self.subject, M)
             H, g, cost = posemod.normal_equations(corr, M, th, self.subject.twists, c,
                                                   solve or p.solve, axes=(w_axes, q_axes))
@@ -481,7 +487,7 @@ class Tracker:
                 H += Hu
                 g += gu
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
-                                    self._with_neutral(solve or p.solve, th, unseen))
+                                    self._with_neutral(solve or p.solve, th))
             M, th = posemod.apply_step(M, th, dx, c)
             th = np.clip(th, self.lower, self.upper)
             if cloth is not None:
@@ -493,6 +499,10 @@ class Tracker:
             if step < p.tolerance:
                 converged = True
                 break
+        if p.ankle_neutral > 0 and unseen is not None:
+            # Measured where this registration ended, the gate of the next one: at its
+            # start a foot is often only misplaced, which the gate cannot tell from lost.
+            self.feet_unseen = unseen
         return M, th, cloth, it, converged, views
 
     def _feet_unseen(self, views, contours):
@@ -523,7 +533,7 @@ class Tracker:
                     total[k] += n
         return 1.0 - seen / np.maximum(total, 1.0)
 
-    def _with_neutral(self, solve, th, feet_unseen=None):
+    def _with_neutral(self, solve, th):
         """Return ``solve`` with the priors toward 0 for the current joint angles.
 
         Hip rotation: weight ``hip_rotation_neutral``, faded as
@@ -539,8 +549,7 @@ class Tracker:
             gate = np.exp(-(th[self._knee] / math.radians(p.hip_rotation_knee_deg)) ** 2)
         nw = np.zeros(kin.N_JOINTS)
         nw[self._hip_rot] = p.hip_rotation_neutral * gate
-        if feet_unseen is not None:
-            nw[self._ankle] = p.ankle_neutral * feet_unseen ** 2
+        nw[self._ankle] = p.ankle_neutral * self.feet_unseen ** 2
         if p.knee_extension_weight > 0:
             nw[self._knee] = np.where(th[self._knee] < 0.0, p.knee_extension_weight, 0.0)
         return dataclasses.replace(solve, neutral_weight=nw)

@@ -332,7 +332,8 @@ def test_ankle_prior_holds_only_an_unseen_foot(scene):
     Silhouettes drawn at ankles of 15 deg, tracked from ankles at 25 deg for three frames:
     with the feet cut off the silhouettes (a shoe the colour of the floor) the ankles stay
     wherever the legs' contours leave them, and only the prior brings them to 0; with the
-    feet in view the prior, gated by how much of the feet the images show, is off.
+    feet in view the prior, gated by how much of the feet the images lack where the last
+    registration ended, is off.
     """
     s, rig = scene
     M = ss.root_pose(0.1, -0.1, 0.5)
@@ -347,7 +348,8 @@ def test_ankle_prior_holds_only_an_unseen_foot(scene):
     F = s.faces[~on_feet[s.faces].any(axis=1)]
     V = s.pose(M, th)
     feetless = {c.name: ss.silhouette(c, V, F) for c in rig.cameras}
-    weight = 3e-2
+    weight = TrackerParams().ankle_neutral
+    assert weight > 0
     est = {}
     for feet in ('seen', 'cut'):
         for w in (0.0, weight):
