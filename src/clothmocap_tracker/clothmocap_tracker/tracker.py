@@ -538,7 +538,8 @@ class Tracker:
 
         Hip rotation: weight ``hip_rotation_neutral``, faded as
         ``exp(-(knee / hip_rotation_knee_deg)^2)`` if that scale is > 0; a knee below 0:
-        ``knee_extension_weight`` (see :class:`TrackerParams`).
+        ``knee_extension_weight``; an ankle: ``ankle_neutral`` times the square of its foot's
+        :attr:`feet_unseen` (see :class:`TrackerParams`).
         """
         p = self.params
         if (p.hip_rotation_neutral <= 0 and p.knee_extension_weight <= 0
