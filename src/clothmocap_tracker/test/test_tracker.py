@@ -164,8 +164,8 @@ def test_skirt_is_tracked_through_the_cloth(scene):
     sils = []
     for i in range(len(M)):
         V, F = model_mesh(s, M[i], th[i])
-        sils.append(ss.render(rig, s, M[i], th[i], extra=(V[len(s.vertices):],
-                                                           F[len(s.faces):] - len(s.vertices))))
+        garment = (V[len(s.vertices):], F[len(s.faces):] - len(s.vertices))
+        sils.append(ss.render(rig, s, M[i], th[i], extra=garment))
     err = {}
     for cloth in (True, False):
         # The images show the plain kinematic drape (model_mesh): model that same garment.
