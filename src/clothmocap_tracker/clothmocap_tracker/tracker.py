@@ -423,7 +423,7 @@ class Tracker:
         converged = False
         it = 0
         views = {}
-        unseen = None
+        fitted = None               # the views of the last iteration that solved
         for it in range(1, n_iter + 1):
             w_axes, q_axes, T = posemod.world_joint_axes(M, th, self.subject.twists)
             V, F, S = self.posed_model(M, th, cloth, T)
@@ -459,8 +459,7 @@ class Tracker:
             corr = concat(parts)
             if len(corr) < 12:
                 break
-            if p.ankle_neutral > 0:
-                unseen = self._feet_unseen(views, contours)
+            fitted = views
             c = posemod.root_center(self.subject, M)
             H, g, cost = posemod.normal_equations(corr, M, th, self.subject.twists, c,
                                                   solve or p.solve, axes=(w_axes, q_axes))
@@ -499,10 +498,10 @@ class Tracker:
             if step < p.tolerance:
                 converged = True
                 break
-        if p.ankle_neutral > 0 and unseen is not None:
+        if p.ankle_neutral > 0 and fitted is not None:
             # Measured where this registration ended, the gate of the next one: at its
             # start a foot is often only misplaced, which the gate cannot tell from lost.
-            self.feet_unseen = unseen
+            self.feet_unseen = self._feet_unseen(fitted, contours)
         return M, th, cloth, it, converged, views
 
     def _feet_unseen(self, views, contours):
