@@ -785,6 +785,16 @@ else:  # pragma: no cover
 _WARM = []
 
 
+def _channel_sum(a):
+    """Return ``a.sum(axis=2)`` of an (h, w, 3) array, the same bits, 3-4x faster.
+
+    numpy's reduction over a last axis of three runs its inner loop three elements at a time
+    (0.47 ms on a strided 120 x 160 x 3 view, against 0.14 ms for the two additions); both
+    add the channels in the order ``(c0 + c1) + c2``.
+    """
+    return a[..., 0] + a[..., 1] + a[..., 2]
+
+
 def _warm_up():
     """Compile (or load from numba's cache) the fused kernel once per process."""
     if not _WARM and _evolve_fused is not None:
@@ -1092,8 +1102,8 @@ class BackgroundModel:
         sel = background[::s, ::s] & self.known[::stride, ::stride]
         if np.count_nonzero(sel) < 50:
             return 1.0
-        lum_i = image[::s, ::s].sum(axis=2)[sel]
-        lum_m = self.mean[::stride, ::stride].sum(axis=2)[sel]
+        lum_i = _channel_sum(image[::s, ::s])[sel]
+        lum_m = _channel_sum(self.mean[::stride, ::stride])[sel]
         ok = lum_m > 30.0
         if np.count_nonzero(ok) < 50:
             return 1.0
@@ -1131,8 +1141,8 @@ class BackgroundModel:
         d2 = (diff[..., 0] + diff[..., 1] + diff[..., 2]) / var
         if self.shadow_min < 1.0 and shadow is not False:
             # Cast shadow: I = alpha * g mu with alpha in [shadow_min, 1] is background too.
-            dot = (image * mu).sum(axis=2)
-            mm = (mu * mu).sum(axis=2) + np.float32(1e-3)
+            dot = _channel_sum(image * mu)
+            mm = _channel_sum(mu * mu) + np.float32(1e-3)
             alpha = np.clip(dot / mm, self.shadow_min, 1.0)[..., None]
             sdiff = image - alpha * mu
             sdiff *= sdiff
