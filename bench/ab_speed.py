@@ -46,7 +46,8 @@ def _pipeline(seq, args, side):
         refine_workers=getattr(args, f'{side}_workers'),
         refine_trial_wind=getattr(args, f'{side}_trial_wind'),
         refine_leg_search=getattr(args, f'{side}_leg_search'),
-        refine_skip_fraction=getattr(args, f'{side}_skip_fraction'))
+        refine_skip_fraction=getattr(args, f'{side}_skip_fraction'),
+        refine_processes=getattr(args, f'{side}_processes'))
 
 
 def _alternating(frames_a, frames_b):
@@ -94,6 +95,8 @@ def main(argv=None):
                         help='refine_leg_search (default: the tracker node\'s)')
         ap.add_argument(f'--{side}-skip-fraction', type=float, default=None,
                         help='refine_skip_fraction (default: the tracker node\'s)')
+        ap.add_argument(f'--{side}-processes', type=int, default=None,
+                        help='refine_processes (default: the tracker node\'s)')
     args = ap.parse_args(argv)
     if args.seq is None:
         bags = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'bags')

@@ -132,7 +132,9 @@ def main():
     pipeline = Pipeline(
         seq, seg_params=dataclasses.replace(LevelSetParams(**seg_set), prior_lambda=args.lambda1),
         tracker_params=TrackerParams(**tracker_set), refine_rounds=args.rounds - 1,
-        refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**refine_set))
+        refine_prior_lambda=args.lambda2, refine_seg_params=LevelSetParams(**refine_set),
+        # The oracle edits Segmenter.segment in this process: the refinement segmenters too.
+        refine_processes=0 if args.oracle else None)
     if args.oracle:
         install_oracle(pipeline, args.oracle)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)

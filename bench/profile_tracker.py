@@ -129,7 +129,9 @@ def run(args, timer=None):
         seq, seg_params=dataclasses.replace(levelset.LevelSetParams(), prior_lambda=args.lambda1),
         tracker_params=tracker.TrackerParams(**parse_overrides(args.set)),
         refine_rounds=args.rounds - 1, refine_prior_lambda=args.lambda2,
-        refine_workers=args.workers)
+        refine_workers=args.workers,
+        refine_processes=(None if args.no_stages else 0) if args.processes is None
+        else args.processes)
     pelvis = np.append(seq.subject.joints['pelvis'], 1.0)
     Ms, ths, errs, walls, cpus = [], [], [], [], []
     if timer is not None and args.warmup == 0:
@@ -183,6 +185,9 @@ def main():
     ap.add_argument('--workers', type=int, default=1,
                     help='threads of the refinement rounds (the tracker node\'s '
                     'refine_workers); more than 1 needs --no-stages')
+    ap.add_argument('--processes', type=int, default=None,
+                    help='refine_processes (default: 0 for the stage table and --cprofile, '
+                    'which see only this process; with --no-stages the tracker node\'s)')
     ap.add_argument('--set', nargs='*', default=[], metavar='NAME=VALUE',
                     help='override TrackerParams fields (as bench/tracking.py)')
     ap.add_argument('--clock', choices=('cpu', 'wall'), default='cpu',

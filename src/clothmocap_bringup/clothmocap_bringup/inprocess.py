@@ -150,13 +150,16 @@ class Pipeline:
         The tracker node's ``refine_leg_search`` (None: the InFrameLoop default).
     refine_skip_fraction : float or None
         The tracker node's ``refine_skip_fraction`` (None: the InFrameLoop default).
+    refine_processes : int or None
+        The tracker node's ``refine_processes``: worker processes holding the refinement
+        segmenters (0: the ``refine_workers`` threads; None: the InFrameLoop default).
     """
 
     def __init__(self, seq, seg_params=None, tracker_params=None, refine_rounds=2,
                  refine_prior_lambda=0.2, refine_seg_params=None, refine_workers=2,
                  refine_trial_passes=None, refine_steady_deg=0.0, refine_steady_mm=10.0,
                  refine_trial_wind=None, refine_leg_search=None,
-                 refine_skip_fraction=None):
+                 refine_skip_fraction=None, refine_processes=None):
         from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
         from clothmocap_tracker.inframe import InFrameLoop
         from clothmocap_tracker.tracker import Tracker, TrackerParams
@@ -178,7 +181,9 @@ class Pipeline:
                                             else refine_leg_search),
                                 skip_fraction=(InFrameLoop.SKIP_FRACTION
                                                if refine_skip_fraction is None
-                                               else refine_skip_fraction))
+                                               else refine_skip_fraction),
+                                processes=(InFrameLoop.PROCESSES if refine_processes is None
+                                           else refine_processes))
 
     def frames(self, max_frames=None, topics=None):
         """Segment and track the sequence's frames; yield a :class:`PipelineFrame` each.

@@ -53,6 +53,13 @@ class InFrameLoop:
         (1: one after the other).  The level set's compiled kernels, OpenCV and the
         rasterizer release the GIL, so on a multi-core machine the cameras run in parallel;
         the results do not depend on this number.
+    processes : int
+        Worker processes that hold the refinement segmenters instead of this process
+        (:mod:`.segprocs`; 0: on the ``workers`` threads here).  The segmentations of a round
+        then run side by side without sharing the GIL, and their deferred updates do not
+        slow the registration; the silhouettes are the same bit for bit.  If the processes
+        cannot be started or one fails, the loop segments here again (with fresh segmenters)
+        and says why in ``process_error``.
     trial_passes : int or None
         Registration -> draping passes (``TrackerParams.passes``) of each round's trial
         registration, whose estimate only places the shape prior of the round's segmentations
@@ -115,6 +122,8 @@ class InFrameLoop:
     LEG_SEARCH = True
     #: Default of ``skip_fraction`` (and of the tracker node's ``refine_skip_fraction``).
     SKIP_FRACTION = 0.0
+    #: Default of ``processes`` (and of the tracker node's ``refine_processes``).
+    PROCESSES = 2
     #: Stride of the data-term maps on the segmentation's working image.
     SCORE_STEP = 4
 
@@ -122,7 +131,8 @@ class InFrameLoop:
                  trial_passes=TRIAL_PASSES, steady_deg=0.0, steady_mm=10.0,
                  trial_wind=TRIAL_WIND, leg_search=LEG_SEARCH,
                  leg_offsets_deg=((25.0, 30.0), (-25.0, -30.0)), leg_trigger=1.5,
-                 leg_floor=0.03, leg_margin=0.01, skip_fraction=SKIP_FRACTION):
+                 leg_floor=0.03, leg_margin=0.01, skip_fraction=SKIP_FRACTION,
+                 processes=PROCESSES):
         self.tracker = tracker
         self.skip_fraction = float(skip_fraction)
         #: Camera segmentations skipped because their prior had not moved (diagnostics).
@@ -151,6 +161,35 @@ class InFrameLoop:
         self.rounds_done = collections.deque(maxlen=1000)
         self.segmenters = {}
         self._pool = None
+        self._pending_maps = None
+        #: Why the worker processes are not (or no longer) used, or None.
+        self.process_error = None
+        self._procs = None
+        if int(processes) > 0:
+            self._start_processes(int(processes))
+
+    def _refine_params(self):
+        from clothmocap_segmentation.levelset import LevelSetParams
+        return dataclasses.replace(self.seg_params or LevelSetParams(),
+                                   prior_lambda=self.prior_lambda)
+
+    def _start_processes(self, n):
+        from . import segprocs
+        if not segprocs.available():
+            self.process_error = 'worker processes need os.memfd_create (Linux)'
+            return
+        cams = [(c.name, c.width, c.height) for c in self.tracker.rig.cameras]
+        try:
+            self._procs = segprocs.SegmenterProcesses(cams, self._refine_params(), n)
+        except OSError as err:
+            self.process_error = f'could not start the refinement segmenter processes: {err}'
+
+    def _lost_processes(self, err):
+        """Segment in this process from now on (after a worker failed with ``err``)."""
+        self.process_error = (f'{err}; the refinement rounds segment in the tracker process '
+                              'from now on')
+        procs, self._procs = self._procs, None
+        procs.close()
 
     def _workers(self):
         if self._pool is None:
@@ -164,18 +203,21 @@ class InFrameLoop:
         return list(self._workers().map(lambda item: fn(*item), items))
 
     def close(self):
-        """Stop the worker threads (they are started again if needed)."""
+        """Stop the worker threads (started again if needed) and processes (for good)."""
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self._procs is not None:
+            procs, self._procs = self._procs, None
+            procs.close()
+            self.process_error = 'closed'
 
     def _segmenter(self, cam):
         seg = self.segmenters.get(cam.name)
         if seg is None:
-            from clothmocap_segmentation.levelset import LevelSetParams, Segmenter
-            params = dataclasses.replace(self.seg_params or LevelSetParams(),
-                                         prior_lambda=self.prior_lambda)
-            seg = self.segmenters[cam.name] = Segmenter(cam.width, cam.height, params)
+            from clothmocap_segmentation.levelset import Segmenter
+            seg = self.segmenters[cam.name] = Segmenter(cam.width, cam.height,
+                                                        self._refine_params())
         return seg
 
     def current_priors(self, result):
@@ -192,6 +234,41 @@ class InFrameLoop:
             return self._segmenter(cam).segment(image, prior)
         except ValueError:
             return None
+
+    def _segment_all(self, jobs):
+        """Return the masks of ``(cam, image, prior)`` jobs (None: input rejected)."""
+        if self._procs is not None:
+            from .segprocs import WorkerError
+            try:
+                return self._procs.segment([(c.name, im, pr) for c, im, pr in jobs])
+            except WorkerError as err:
+                self._lost_processes(err)
+        return self._map(self._segment, jobs)
+
+    def _submit_data_terms(self, images):
+        """Start :meth:`data_term_maps` beside the first registration; return its result().
+
+        Returns None where there is nothing to run it on (one thread, no processes).
+        """
+        if self._procs is not None:
+            from .segprocs import WorkerError
+            try:
+                result = self._procs.submit_data_terms(images, self.SCORE_STEP)
+            except WorkerError as err:
+                self._lost_processes(err)
+            else:
+                def maps():
+                    try:
+                        return result()
+                    except WorkerError as err:
+                        self._lost_processes(err)
+                        return self.data_term_maps(images)
+                return maps
+        if self.workers > 1:
+            future = self._workers().submit(self.data_term_maps, images)
+            self._pending_maps = future
+            return future.result
+        return None
 
     def track(self, silhouettes, stamp_ns, images=None):
         """Track one frame with ``rounds`` refinement rounds.
@@ -214,16 +291,18 @@ class InFrameLoop:
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
-        maps = None
-        if self.leg_search and self.workers > 1:
-            # The data terms need only the images: on a worker while the first registration
-            # runs here.
-            maps = self._workers().submit(self.data_term_maps, images)
+        if self._procs is not None:
+            self._procs.new_frame()
+        self._pending_maps = None
+        # The data terms need only the images: on a worker while the first registration runs
+        # here.
+        maps = self._submit_data_terms(images) if self.leg_search else None
         try:
             return self._rounds(masks, stamp_ns, images, maps)
         finally:
-            if maps is not None and not maps.done():
-                maps.cancel() or maps.exception()   # never left running into the next frame
+            future, self._pending_maps = self._pending_maps, None
+            if future is not None and not future.done():
+                future.cancel() or future.exception()   # never left running into the next frame
 
     def _rounds(self, masks, stamp_ns, images, maps):
         """The rounds of :meth:`track` (``maps``: a Future of the data terms, or None)."""
@@ -242,7 +321,7 @@ class InFrameLoop:
                 return self._noted(res, hint, searched)   # the tracker keeps this state
             if r == 0 and self.leg_search:
                 t0 = time.perf_counter()
-                maps = self.data_term_maps(images) if maps is None else maps.result()
+                maps = self.data_term_maps(images) if maps is None else maps()
                 found = self._leg_search(res, masks, maps, state, trial)
                 searched = time.perf_counter() - t0
                 if found is not None:
@@ -263,7 +342,7 @@ class InFrameLoop:
                     if not self._prior_steady(used.get(job[0].name), job[2])]
             self.skipped += n_jobs - len(jobs)
             used.update((cam.name, prior) for cam, _, prior in jobs)
-            for (cam, *_), mask in zip(jobs, self._map(self._segment, jobs)):
+            for (cam, *_), mask in zip(jobs, self._segment_all(jobs)):
                 masks[cam.name] = mask
         res = tr.track(masks, stamp_ns, start=hint and hint[0])
         self.rounds_done.append(self.rounds + 1)
@@ -290,8 +369,9 @@ class InFrameLoop:
     def data_term_maps(self, images):
         """Return camera name -> data-term map of its image (:meth:`Segmenter.data_term`).
 
-        With the refinement segmenters' densities (the last frame's); cameras without an
-        image, a valid one or densities yet are left out.
+        With the refinement segmenters' densities (the last frame's; in their processes if
+        they run in processes); cameras without an image, a valid one or densities yet are
+        left out.
 
         Parameters
         ----------
@@ -303,6 +383,12 @@ class InFrameLoop:
         dict
             Camera name -> (h', w') float32 on the working image's grid ``[::SCORE_STEP]``.
         """
+        if self._procs is not None:
+            from .segprocs import WorkerError
+            try:
+                return self._procs.submit_data_terms(images, self.SCORE_STEP)()
+            except WorkerError as err:
+                self._lost_processes(err)
         out = {}
         for cam in self.tracker.rig.cameras:
             image = images.get(cam.name)

@@ -236,6 +236,11 @@ class TrackerNode(Node):
             description='Threads segmenting the cameras of a refinement round side by side '
             '(1: one after the other); the estimates do not depend on it',
             integer_range=[IntegerRange(from_value=1, to_value=16, step=1)]))
+        self.declare_parameter('refine_processes', InFrameLoop.PROCESSES, d(
+            description='Worker processes holding the refinement rounds\' segmenters, so that '
+            'a round\'s cameras are segmented side by side without sharing this process\'s '
+            'GIL (0: on the refine_workers threads here); the estimates do not depend on it',
+            integer_range=[IntegerRange(from_value=0, to_value=16, step=1)]))
         self.declare_parameter('init_from_images', defaults.init_from_images, d(
             description='Start the track from the camera images (camK/image_raw, region-based) '
             'instead of the first silhouettes'))
@@ -278,7 +283,10 @@ class TrackerNode(Node):
                                 steady_mm=self.get_parameter('refine_steady_mm').value,
                                 trial_wind=self.get_parameter('refine_trial_wind').value,
                                 leg_search=self.get_parameter('refine_leg_search').value,
-                                skip_fraction=self.get_parameter('refine_skip_fraction').value)
+                                skip_fraction=self.get_parameter('refine_skip_fraction').value,
+                                processes=self.get_parameter('refine_processes').value)
+        self._process_error = None
+        self._log_process_error()
         initial = self._initial_pose()
         #: Input frame of the pose resumed from (a restart), until the first frame is tracked.
         self.resume_frame = None
@@ -367,6 +375,19 @@ class TrackerNode(Node):
                                                reason=f'{p.name}: expected [lower, upper]')
         return SetParametersResult(successful=True)
 
+    def _log_process_error(self):
+        """Log once why the refinement segmenters are not (or no longer) in processes."""
+        err = self.loop.process_error
+        if err is not None and err != self._process_error:
+            self.get_logger().warning(f'refine_processes: {err}')
+        self._process_error = err
+
+    def destroy_node(self):
+        loop = getattr(self, 'loop', None)
+        if loop is not None:
+            loop.close()        # the refinement segmenter processes
+        return super().destroy_node()
+
     # --------------------------------------------------------------- inputs
     def _on_info(self, name, msg):
         if name in self.info_checked:
@@ -453,6 +474,7 @@ class TrackerNode(Node):
         masks = {c.name: entry['masks'].get(c.name) for c in self.rig.cameras}
         was_tracking = self.tracker.initialized
         result = self.loop.track(masks, stamp, images=self._frame_images(stamp))
+        self._log_process_error()
         if self.resume_frame is not None and not was_tracking and self.tracker.initialized:
             result.outcome = TrackingStatus.OUTCOME_REINITIALIZED
             result.reason = '; '.join(

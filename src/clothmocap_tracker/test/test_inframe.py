@@ -25,14 +25,17 @@ def _lagging(masks, dx):
     return {n: np.roll(m, dx, axis=1) for n, m in masks.items()}
 
 
-def _run(rounds, rig, subject, frames, workers=2, poses=None):
+def _run(rounds, rig, subject, frames, workers=2, poses=None, processes=0, kill_after=None):
     tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
     M0, th0 = frames[0][0], frames[0][1]
     tr.reset(initial=(M0, th0))
-    loop = InFrameLoop(tr, rounds=rounds, workers=workers)
+    loop = InFrameLoop(tr, rounds=rounds, workers=workers, processes=processes)
+    assert (loop._procs is not None) == (processes > 0), loop.process_error
     rng = np.random.default_rng(3)
     errs = []
     for k, (M, th) in enumerate(frames):
+        if k == kill_after:
+            loop._procs.workers[0].proc.kill()
         truth = ss.render(rig, subject, M, th)
         res = loop.track(_lagging(truth, 0 if k == 0 else 7), k * 40_000_000,
                          images=_images(rig, truth, rng))
@@ -42,6 +45,8 @@ def _run(rounds, rig, subject, frames, workers=2, poses=None):
         pel = subject.joints['pelvis']
         errs.append(np.linalg.norm((res.M_root[:3, :3] @ pel + res.M_root[:3, 3])
                                    - (M[:3, :3] @ pel + M[:3, 3])))
+    if kill_after is not None:
+        assert loop._procs is None and 'ended' in loop.process_error
     loop.close()
     return np.array(errs), tr
 
@@ -60,17 +65,38 @@ def test_refinement_rounds_correct_lagging_silhouettes():
     assert refined[1:].mean() < 0.5 * plain[1:].mean()
 
 
+def _walk_scene(n):
+    """(subject, rig, frames) of ``n`` frames of the synthetic walk."""
+    M, th = ss.walk(n)
+    return ss.make_subject(), ss.make_rig(width=320, height=240, focal=310.0), list(zip(M, th))
+
+
 def test_refinement_threads_do_not_change_the_estimates():
-    subject = ss.make_subject()
-    rig = ss.make_rig(width=320, height=240, focal=310.0)
-    M, th = ss.walk(4)
-    frames = list(zip(M, th))
+    subject, rig, frames = _walk_scene(4)
     serial, threaded = [], []
     _run(2, rig, subject, frames, workers=1, poses=serial)
     _run(2, rig, subject, frames, workers=3, poses=threaded)
     for (Ma, tha), (Mb, thb) in zip(serial, threaded):
         np.testing.assert_array_equal(Ma, Mb)
         np.testing.assert_array_equal(tha, thb)
+
+
+def test_refinement_processes_do_not_change_the_estimates():
+    subject, rig, frames = _walk_scene(4)
+    here, there = [], []
+    _run(2, rig, subject, frames, workers=2, poses=here)
+    _run(2, rig, subject, frames, workers=2, poses=there, processes=2)
+    assert len(there) == len(frames)
+    for (Ma, tha), (Mb, thb) in zip(here, there):
+        np.testing.assert_array_equal(Ma, Mb)
+        np.testing.assert_array_equal(tha, thb)
+
+
+def test_a_dead_refinement_process_is_replaced_by_segmenting_here():
+    subject, rig, frames = _walk_scene(4)
+    errs, tr = _run(2, rig, subject, frames, processes=2, kill_after=2)
+    # Every frame tracked; the frames after the loss with fresh (cold) segmenters.
+    assert tr.frame_index == len(frames) and np.all(np.isfinite(errs))
 
 
 def _trial_params_seen(garment='none', **loop_options):
@@ -253,7 +279,8 @@ def test_cameras_whose_prior_stands_still_are_not_segmented_again():
     for fraction in (0.0, 1.0):
         tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
         tr.reset(initial=(M[0], th[0]))
-        loop = InFrameLoop(tr, rounds=2, workers=1, leg_search=False, skip_fraction=fraction)
+        loop = InFrameLoop(tr, rounds=2, workers=1, leg_search=False, skip_fraction=fraction,
+                           processes=0)        # _segment (counted here) runs in this process
         calls = []
         segment = loop._segment
         loop._segment = lambda cam, image, prior: calls.append(cam.name) or segment(
