@@ -26,7 +26,7 @@ region density), ``g`` a per-frame exposure gain and ``w(x)`` the background wei
 model is known (0 elsewhere). ``Phi`` is kept a signed distance function by periodic
 re-initialisation and only a narrow band around the contour (and the prior's contour) is evolved.
 
-The module is pure numpy/OpenCV/scipy and has no ROS dependency.
+The module is pure numpy/OpenCV (numba-compiled loops) and has no ROS dependency.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -40,8 +40,6 @@ import time
 
 import cv2
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
-from scipy.special import erf
 
 try:
     import numba
@@ -445,6 +443,7 @@ def heaviside(phi, epsilon):
         out = np.empty_like(phi)
         _heaviside_fused(phi.reshape(-1), scale, 6.0 * epsilon, out.reshape(-1))
         return out
+    erf = np.vectorize(math.erf, otypes=[np.float64])     # (without numba only)
     return (0.5 * (1.0 + erf(phi * np.float32(scale)))).astype(np.float32)
 
 
@@ -576,8 +575,20 @@ def colour_counts(index, weights, bins):
 @functools.lru_cache(maxsize=8)
 def _smoothing_matrix(bins, sigma):
     """Return ``G`` (bins, bins) float64: ``G @ x`` is ``x`` smoothed by ``K_sigma`` along axis 0,
-    as ``gaussian_filter1d(x, sigma, mode='constant', truncate=3.0)``."""
-    g = gaussian_filter1d(np.eye(bins), sigma, axis=0, mode='constant', truncate=3.0)
+    as ``scipy.ndimage.gaussian_filter1d(x, sigma, mode='constant', truncate=3.0)``.
+
+    The kernel is scipy's (radius ``int(3 sigma + 0.5)``, ``exp(-x^2 / (2 sigma^2))``
+    normalized to sum 1), built here so that the segmentation processes do not import scipy
+    (0.33 s of a node's 0.86 s of imports); ``G`` equals scipy's filter of the identity bit
+    for bit (``test_smoothing_matrix_is_scipys_gaussian_filter``).
+    """
+    radius = int(3.0 * float(sigma) + 0.5)
+    x = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 / (float(sigma) * float(sigma)) * x ** 2)
+    kernel = kernel / kernel.sum()
+    g = np.zeros((bins, bins))
+    for k, wk in zip(x, kernel):
+        g += wk * np.eye(bins, k=k)
     g.setflags(write=False)
     return g
 

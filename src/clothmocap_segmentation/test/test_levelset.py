@@ -51,6 +51,15 @@ def test_heaviside_and_derivative():
     assert np.allclose(numeric, ls.heaviside_derivative(s, 1.0), atol=1e-3)
 
 
+@pytest.mark.parametrize('bins', [8, 16, 24])
+def test_smoothing_matrix_is_scipys_gaussian_filter(bins):
+    # Built without scipy (not imported by the segmentation processes), the same bits.
+    from scipy.ndimage import gaussian_filter1d
+    for sigma in (0.3, 0.75, 1.0, 1.5, 2.5):
+        ref = gaussian_filter1d(np.eye(bins), sigma, axis=0, mode='constant', truncate=3.0)
+        np.testing.assert_array_equal(ls._smoothing_matrix(bins, sigma), ref)
+
+
 def test_region_histogram_is_a_density():
     rng = np.random.default_rng(1)
     img = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
