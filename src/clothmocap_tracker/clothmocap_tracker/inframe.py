@@ -104,6 +104,16 @@ class InFrameLoop:
         round's by 58 px.  0 (the default): every round segments every camera.  At 0.008 the
         tracker skips 1-79 % of the second round's segmentations (shorts_walking: 6 % faster),
         but the untuned and real skirts lose up to 0.4 deg (README), so it is off.
+    still_level : float
+        Stillness (:meth:`stillness`): a pixel near the person changed if its grey level
+        differs from the last frame's (exposure gain removed) by more than this, or by five
+        times the image noise measured away from the person if that is more.
+    still_low, still_high : float
+        The frame is still (``Tracker.stillness`` 1) if the changed pixels near the person
+        are at most ``still_low`` of the person's area in every camera, moving (0) from
+        ``still_high`` in any camera on, linear in between.  Standing still, the studio and
+        real sequences' standing starts show 0.000-0.008; from 0.2 deg per frame of joint
+        motion on 0.004-0.03.
     trial_wind : bool
         Whether the trial registrations search the wind too (``TrackerParams.wind_samples``
         candidates each).  False (the default): they drape with the wind the tracker already
@@ -132,8 +142,12 @@ class InFrameLoop:
                  trial_wind=TRIAL_WIND, leg_search=LEG_SEARCH,
                  leg_offsets_deg=((25.0, 30.0), (-25.0, -30.0)), leg_trigger=1.5,
                  leg_floor=0.03, leg_margin=0.01, skip_fraction=SKIP_FRACTION,
-                 processes=PROCESSES):
+                 processes=PROCESSES, still_level=20.0, still_low=0.004, still_high=0.012):
         self.tracker = tracker
+        self.still_level = float(still_level)
+        self.still_low = float(still_low)
+        self.still_high = max(float(still_high), self.still_low + 1e-9)
+        self._still_last = {}       # camera name -> (grey image, person mask), every 2nd px
         self.skip_fraction = float(skip_fraction)
         #: Camera segmentations skipped because their prior had not moved (diagnostics).
         self.skipped = 0
@@ -288,6 +302,10 @@ class InFrameLoop:
             Of the last round; ``silhouettes`` of the last round in ``refined``.
         """
         tr = self.tracker
+        still = 0.0
+        if tr.params.still_weight > 0:      # (measured only for the prior it gates)
+            still = self.stillness(images or {}, silhouettes)
+        tr.stillness = still if tr.initialized else 0.0
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
@@ -348,6 +366,58 @@ class InFrameLoop:
         self.rounds_done.append(self.rounds + 1)
         res.refined = masks
         return self._noted(res, hint, searched)
+
+    def stillness(self, images, masks):
+        """Return how still this frame's images are against the last frame's, 0..1.
+
+        Per camera: the grey image (every 2nd pixel) against the last frame's, with the
+        exposure gain (median ratio away from the person) divided out; the pixels within 4 px
+        of either frame's silhouette that changed by more than ``still_level`` (or five times
+        the noise away from the person) as a fraction of the last silhouette's area.  The
+        largest fraction over the cameras maps to 1 at ``still_low`` or below and to 0 at
+        ``still_high`` or above.  A camera without an image, silhouette or last frame does
+        not count; with none, 0.  The frame becomes the next call's last one.
+
+        Parameters
+        ----------
+        images : dict
+            Camera name -> (h, w, 3) RGB or (h, w) mono uint8 image, or None.
+        masks : dict
+            Camera name -> (h, w) uint8 first-round silhouette, or None.
+        """
+        last, self._still_last = self._still_last, {}
+        kernel = np.ones((5, 5), np.uint8)
+        worst = None
+        for name, image in images.items():
+            mask = masks.get(name)
+            if image is None or mask is None or np.shape(image)[:2] != np.shape(mask):
+                continue
+            grey = np.asarray(image)[::2, ::2]
+            if grey.ndim == 3:      # the channels' mean (numpy's mean over axis 2: 8x slower)
+                grey = (grey[..., 0].astype(np.float32) + grey[..., 1] + grey[..., 2]) \
+                    / np.float32(3.0)
+            else:
+                grey = grey.astype(np.float32)
+            person = np.asarray(mask)[::2, ::2] > 0
+            self._still_last[name] = (grey, person)
+            if name not in last or last[name][0].shape != grey.shape:
+                continue
+            grey0, person0 = last[name]
+            area = np.count_nonzero(person0)
+            near = cv2.dilate((person | person0).astype(np.uint8), kernel) > 0
+            away = ~near[::4]           # every 4th row of the rest: enough for medians
+            if area < 20 or np.count_nonzero(away) < 100:
+                continue
+            base = float(np.median(grey0[::4][away]))
+            gain = float(np.median(grey[::4][away])) / base if base > 1.0 else 1.0
+            diff = np.abs(grey - np.float32(gain) * grey0)
+            level = max(self.still_level, 5.0 * float(np.median(diff[::4][away])) / 0.6745)
+            frac = np.count_nonzero(diff[near] > level) / area
+            worst = frac if worst is None else max(worst, frac)
+        if worst is None:
+            return 0.0
+        return float(np.clip((self.still_high - worst) / (self.still_high - self.still_low),
+                             0.0, 1.0))
 
     def _prior_steady(self, last, prior):
         """Whether ``prior`` differs from ``last`` (or None) by under ``skip_fraction``."""

@@ -180,6 +180,11 @@ class TrackerNode(Node):
             description='Prior pulling an ankle toward 0, gated by how much of the foot the '
             'silhouettes lack (0: off); holds shoes the colour of the floor',
             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
+        self.declare_parameter('still_weight', defaults.still_weight, d(
+            description='Prior holding the last frame\'s pose while the images near the '
+            'person do not change, relative to the silhouettes\' own evidence (0: off); '
+            'holds a standing start the silhouettes alone let drift',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
         self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
             description='Robust weight scale of the feet correspondences, px (0: off); '
             'lowers the pull of contact shadows and floor-coloured shoes',
@@ -272,6 +277,7 @@ class TrackerNode(Node):
                                    'knee_extension_weight').value,
                                ankle_neutral=self.get_parameter('ankle_neutral').value,
                                foot_sigma_px=self.get_parameter('foot_sigma_px').value,
+                               still_weight=self.get_parameter('still_weight').value,
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)

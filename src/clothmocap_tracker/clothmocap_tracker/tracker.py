@@ -154,6 +154,16 @@ class TrackerParams:
         hip 4.35 -> 5.03 deg).  At 3e-2 (the default) MakeHuman's knee / hip RMS are 6.38 /
         5.41 -> 5.04 / 5.19 deg and no sequence of the suite loses more than 0.09 deg
         (README, "The unseen feet").
+    still_weight : float
+        Strength of the stillness prior (0 = off): when :attr:`Tracker.stillness` (set per
+        frame from the images by the in-frame loop, 0..1) is above 0, every registration of
+        the frame is pulled toward the last tracked frame's estimate, each joint angle and
+        root axis with ``still_weight * stillness`` times the data's own curvature of that
+        parameter (the diagonal of the normal equations): the images did not change, so
+        neither did the pose.  The contract's standing start is such a phase; the MakeHuman
+        walk's track left its correct start there (pelvis pitch and yaw drifting by 12 and
+        29 deg, both hips flexing 12-18 deg, in the first 15 frames while the subject stood
+        still), along the null modes the skirt hides.
     foot_sigma_px : float
         If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
         distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
@@ -215,6 +225,7 @@ class TrackerParams:
     hip_rotation_knee_deg: float = 0.0
     knee_extension_weight: float = 1e-3
     ankle_neutral: float = 3e-2
+    still_weight: float = 0.0
     foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
@@ -339,6 +350,9 @@ class Tracker:
         #: (2,) per foot (left, right): the fraction of its model contour the images lacked
         #: where the last registration ended (:meth:`_feet_unseen`; gates ``ankle_neutral``).
         self.feet_unseen = np.zeros(2)
+        #: 0..1: how still the images of this frame are against the last frame's (set by the
+        #: in-frame loop before it tracks a frame; gates ``still_weight``).
+        self.stillness = 0.0
         self.defects = 0
         self.history = []          # [(M_root, theta)] of the last frames
         self.cloth = None
@@ -485,6 +499,10 @@ class Tracker:
                 Hu, gu = posemod.upright_terms(M, p.tilt_weight, self.history[-1][0][:3, 2])
                 H += Hu
                 g += gu
+            if p.still_weight > 0 and self.stillness > 0 and self.history:
+                Hs, gs = self._still_terms(H, M, th, c)
+                H += Hs
+                g += gs
             dx = posemod.solve_step(H, g, th, self.lower, self.upper, theta_prior,
                                     self._with_neutral(solve or p.solve, th))
             M, th = posemod.apply_step(M, th, dx, c)
@@ -531,6 +549,32 @@ class Tracker:
                     seen[k] += np.count_nonzero(d <= near)
                     total[k] += n
         return 1.0 - seen / np.maximum(total, 1.0)
+
+    def _still_terms(self, H, M, th, c):
+        """Return ``(H, g)`` terms of the stillness prior toward the last tracked frame.
+
+        Each parameter's weight is ``still_weight * stillness`` times its diagonal entry of
+        the data's normal equations ``H`` (a prior as strong as that many times the evidence
+        the silhouettes hold on it, whatever the number of pairs or cameras).  The root's
+        target increment is the rotation ``R_last R^T`` (world frame, about the centre ``c``)
+        and the move of ``c`` to the last frame's centre.
+
+        Parameters
+        ----------
+        H : (N_PARAMS, N_PARAMS) float64
+        M : (4, 4) float64
+            Current root pose.
+        th : (N_JOINTS,) float64
+        c : (3,) float64
+            Centre of the root's rotation (``pose.root_center``).
+        """
+        M0, th0 = self.history[-1]
+        w = self.params.still_weight * self.stillness * np.diag(H)
+        target = np.concatenate([
+            kin.log_rotation(M0[:3, :3] @ M[:3, :3].T),
+            posemod.root_center(self.subject, M0) - c,
+            th0 - th])
+        return np.diag(w), w * target
 
     def _with_neutral(self, solve, th):
         """Return ``solve`` with the priors toward 0 for the current joint angles.

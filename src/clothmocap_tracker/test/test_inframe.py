@@ -308,3 +308,59 @@ def test_cameras_whose_prior_stands_still_are_not_segmented_again():
     assert not loop._prior_steady(moved, np.roll(moved, 7, axis=1))
     assert loop._prior_steady(moved, moved.copy())
     assert not loop._prior_steady(None, moved)
+
+
+def test_stillness_tells_a_still_subject_from_a_moving_one():
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M0, th0 = ss.root_pose(0.1, 0.0, 0.3), np.zeros(kin.N_JOINTS)
+    tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False))
+    loop = InFrameLoop(tr, rounds=2, workers=1, processes=0)
+    still = ss.render(rig, subject, M0, th0)
+    rng = np.random.default_rng(7)
+    background = _studio(rig, {n: np.zeros_like(m) for n, m in still.items()})
+
+    def shot(masks, gain=1.0):
+        # The person over the same background, fresh sensor noise, a global exposure gain.
+        out = {}
+        for n, m in masks.items():
+            img = np.where(m[..., None] > 0, np.array([210.0, 50.0, 40.0]), background[n])
+            img = gain * img + rng.normal(0.0, 3.0, img.shape)
+            out[n] = np.clip(img, 0, 255).astype(np.uint8)
+        return out
+    assert loop.stillness(shot(still), still) == 0.0            # no last frame yet
+    assert loop.stillness(shot(still), still) == 1.0            # the same scene, new noise
+    assert loop.stillness(shot(still, gain=1.15), still) == 1.0  # and brighter
+    knee = kin.JOINT_NAMES.index('right_knee_flexion')
+    bent = th0.copy()
+    bent[knee] = np.radians(25.0)
+    moved = ss.render(rig, subject, M0, bent)
+    assert loop.stillness(shot(moved), moved) == 0.0            # a knee bent 25 deg
+    # A camera without its image does not count; without any, nothing is still.
+    images = shot(moved)
+    images[rig.names[0]] = None
+    assert loop.stillness(images, moved) == 1.0
+    assert loop.stillness({n: None for n in rig.names}, moved) == 0.0
+
+
+def test_stillness_holds_the_pose_the_images_kept():
+    # The images say nothing moved, the silhouettes show the right knee bent (a segmentation
+    # that drifted): the stillness prior keeps the tracked pose, without it the fit follows.
+    subject = ss.make_subject()
+    rig = ss.make_rig(width=320, height=240, focal=310.0)
+    M0, th0 = ss.root_pose(0.1, 0.0, 0.3), np.zeros(kin.N_JOINTS)
+    knee = kin.JOINT_NAMES.index('right_knee_flexion')
+    bent = th0.copy()
+    bent[knee] = np.radians(20.0)
+    drifted = ss.render(rig, subject, M0, bent)
+    out = {}
+    for weight in (0.0, 4.0):
+        tr = Tracker(rig, subject, TrackerParams(scale=1.0, use_cloth=False,
+                                                 still_weight=weight))
+        tr.reset(initial=(M0, th0))
+        tr.track(ss.render(rig, subject, M0, th0), 0)
+        tr.stillness = 1.0
+        res = tr.track(drifted, 40_000_000)
+        out[weight] = np.degrees(res.theta[knee])
+    assert out[0.0] > 15.0          # 17.8 deg
+    assert out[4.0] < 2.0           # 0.2 deg
