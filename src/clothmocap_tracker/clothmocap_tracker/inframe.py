@@ -306,6 +306,14 @@ class InFrameLoop:
         if tr.params.still_weight > 0:      # (measured only for the prior it gates)
             still = self.stillness(images or {}, silhouettes)
         tr.stillness = still if tr.initialized else 0.0
+        try:
+            return self._track(silhouettes, stamp_ns, images)
+        finally:
+            tr.stillness = 0.0      # a later Tracker.track of its own is not this frame's
+
+    def _track(self, silhouettes, stamp_ns, images):
+        """:meth:`track` once the stillness is set."""
+        tr = self.tracker
         if not tr.initialized or self.rounds <= 0 or not images:
             return tr.track(silhouettes, stamp_ns, images=None if tr.initialized else images)
         masks = dict(silhouettes)
