@@ -348,6 +348,10 @@ class InFrameLoop:
             if r == 0 and self.leg_search:
                 t0 = time.perf_counter()
                 maps = self.data_term_maps(images) if maps is None else maps()
+                # A camera without a usable silhouette (missing, rejected, faulted: a dark
+                # image) has no data term worth scoring a leg by either.
+                maps = {n: m for n, m in maps.items()
+                        if masks.get(n) is not None and masks[n].any()}
                 found = self._leg_search(res, masks, maps, state, trial)
                 searched = time.perf_counter() - t0
                 if found is not None:

@@ -364,3 +364,22 @@ def test_stillness_holds_the_pose_the_images_kept():
         out[weight] = np.degrees(res.theta[knee])
     assert out[0.0] > 15.0          # 17.8 deg
     assert out[4.0] < 2.0           # 0.2 deg
+
+
+def test_leg_search_leaves_out_a_camera_without_a_silhouette():
+    # A dark camera's segmentation is flagged and comes out empty; its data term (of a dark
+    # image) must not score the leg hypotheses (it made the search replace registrations
+    # with wrong ones during tests/test_faults.py's dark frames).
+    rig, subject, tr, loop, M0, th0, still = _leg_scene(workers=1)
+    seen = []
+    search = loop._leg_search
+
+    def recording(res, masks, maps, state, trial):
+        seen.append(sorted(maps))
+        return search(res, masks, maps, state, trial)
+    loop._leg_search = recording
+    masks = dict(still)
+    dark = rig.names[1]
+    masks[dark] = np.zeros_like(masks[dark])
+    loop.track(masks, 5 * 40_000_000, images=_studio(rig, still))
+    assert seen == [sorted(n for n in rig.names if n != dark)]
