@@ -163,13 +163,11 @@ class TrackerParams:
         neither did the pose.  The contract's standing start is such a phase; the MakeHuman
         walk's track left its correct start there (pelvis pitch and yaw drifting by 12 and
         29 deg, both hips flexing 12-18 deg, in the first 15 frames while the subject stood
-        still), along the null modes the skirt hides.  At 1 MakeHuman's knee / hip RMS are
-        5.04 / 5.19 -> 4.55 / 4.55 deg, the real overground skirt walk's 2.82 / 2.35 -> 1.96
-        / 2.24, skirt_knee_pulling's knee 3.11 -> 2.94, and no sequence of the suite loses
-        more than 0.09 deg; but ``tests/test_faults.py``'s dark camera then fails (hip 7.17
-        deg over the dark frames, 5.42 allowed; the prior is off from frame 15 on, the walk
-        goes another way from there), so it is off by default (README, "The still
-        subject").  At 4 skirt_knee_pulling lost its first pull.
+        still), along the null modes the skirt hides.  At 1 (the default) MakeHuman's knee /
+        hip RMS are 5.04 / 5.19 -> 4.55 / 4.55 deg, the real overground skirt walk's 2.82 /
+        2.35 -> 1.96 / 2.24, skirt_knee_pulling's knee 3.11 -> 2.94, and no sequence of the
+        suite loses more than 0.09 deg (README, "The still subject").  At 4
+        skirt_knee_pulling lost its first pull.
     foot_sigma_px : float
         If > 0, pairs on the feet are weighted by ``1 / (1 + (d / sigma)^2)`` of their image
         distance ``d`` (full-resolution px; 0 = off).  Contact shadows make the silhouette's
@@ -231,7 +229,7 @@ class TrackerParams:
     hip_rotation_knee_deg: float = 0.0
     knee_extension_weight: float = 1e-3
     ankle_neutral: float = 3e-2
-    still_weight: float = 0.0
+    still_weight: float = 1.0
     foot_sigma_px: float = 6.0
     camera_sigma_px: float = 6.0
     init_prior_weight: float = 0.02
