@@ -138,6 +138,30 @@ def cloth_cdr(result, garment_type, stamp_ns, frame_id):
 class TrackerNode(Node):
     """ROS wrapper of :class:`Tracker` (see the module docstring)."""
 
+    #: The priors' and robust weights' TrackerParams fields, declared as parameters of the
+    #: same name (defaults from TrackerParams, range 0..upper): name -> (upper, description).
+    TRACKER_WEIGHTS = {
+        'tilt_weight': (1.0, 'Prior on the change of pelvis tilt between frames (0: off); for '
+                        'rigs where the torso is poorly visible, e.g. 3e-3'),
+        'predicted_tilt_weight': (1.0, 'Prior pulling the pelvis axis toward the predicted '
+                                  'one (0: off); holds the pelvis-tilt / hip-flexion trade-off '
+                                  'the silhouettes leave open'),
+        'hip_rotation_neutral': (1.0, 'Prior pulling hip rotation toward 0 (0: off); it '
+                                 'resolves the trade-off of both hip rotations against the '
+                                 'pelvis heading'),
+        'knee_extension_weight': (1.0, 'One-sided prior pulling a hyperextended knee (flexion '
+                                  '< 0) toward 0 (0: off); a straight standing knee barely '
+                                  'shows in the silhouettes'),
+        'ankle_neutral': (1.0, 'Prior pulling an ankle toward 0, gated by how much of the foot '
+                          'the silhouettes lack (0: off); holds shoes the colour of the floor'),
+        'still_weight': (100.0, 'Prior holding the last frame\'s pose while the images near '
+                         'the person do not change, relative to the silhouettes\' own '
+                         'evidence (0: off); holds a standing start the silhouettes alone let '
+                         'drift'),
+        'foot_sigma_px': (100.0, 'Robust weight scale of the feet correspondences, px (0: '
+                          'off); lowers the pull of contact shadows and floor-coloured shoes'),
+    }
+
     def __init__(self, **kwargs):
         super().__init__('tracker', **kwargs)
         d = ParameterDescriptor
@@ -160,35 +184,10 @@ class TrackerNode(Node):
         self.declare_parameter('wind_samples', defaults.wind_samples, d(
             description='Wind directions sampled per pass (0: no wind search)',
             integer_range=[IntegerRange(from_value=0, to_value=64, step=1)]))
-        self.declare_parameter('tilt_weight', defaults.tilt_weight, d(
-            description='Prior on the change of pelvis tilt between frames (0: off); for rigs '
-            'where the torso is poorly visible, e.g. 3e-3',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
-        self.declare_parameter('predicted_tilt_weight', defaults.predicted_tilt_weight, d(
-            description='Prior pulling the pelvis axis toward the predicted one (0: off); '
-            'holds the pelvis-tilt / hip-flexion trade-off the silhouettes leave open',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
-        self.declare_parameter('hip_rotation_neutral', defaults.hip_rotation_neutral, d(
-            description='Prior pulling hip rotation toward 0 (0: off); it resolves the '
-            'trade-off of both hip rotations against the pelvis heading',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
-        self.declare_parameter('knee_extension_weight', defaults.knee_extension_weight, d(
-            description='One-sided prior pulling a hyperextended knee (flexion < 0) toward 0 '
-            '(0: off); a straight standing knee barely shows in the silhouettes',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
-        self.declare_parameter('ankle_neutral', defaults.ankle_neutral, d(
-            description='Prior pulling an ankle toward 0, gated by how much of the foot the '
-            'silhouettes lack (0: off); holds shoes the colour of the floor',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]))
-        self.declare_parameter('still_weight', defaults.still_weight, d(
-            description='Prior holding the last frame\'s pose while the images near the '
-            'person do not change, relative to the silhouettes\' own evidence (0: off); '
-            'holds a standing start the silhouettes alone let drift',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
-        self.declare_parameter('foot_sigma_px', defaults.foot_sigma_px, d(
-            description='Robust weight scale of the feet correspondences, px (0: off); '
-            'lowers the pull of contact shadows and floor-coloured shoes',
-            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        for name, (hi, text) in self.TRACKER_WEIGHTS.items():
+            self.declare_parameter(name, getattr(defaults, name), d(
+                description=text,
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=hi)]))
         self.declare_parameter('publish_priors', True, d(
             description='Publish camK/shape_prior for the next frame'))
         self.declare_parameter('initial_root_pose', [0.0], d(
@@ -268,16 +267,8 @@ class TrackerNode(Node):
                                iterations=self.get_parameter('iterations').value,
                                use_cloth=self.get_parameter('use_cloth').value,
                                wind_samples=self.get_parameter('wind_samples').value,
-                               tilt_weight=self.get_parameter('tilt_weight').value,
-                               predicted_tilt_weight=self.get_parameter(
-                                   'predicted_tilt_weight').value,
-                               hip_rotation_neutral=self.get_parameter(
-                                   'hip_rotation_neutral').value,
-                               knee_extension_weight=self.get_parameter(
-                                   'knee_extension_weight').value,
-                               ankle_neutral=self.get_parameter('ankle_neutral').value,
-                               foot_sigma_px=self.get_parameter('foot_sigma_px').value,
-                               still_weight=self.get_parameter('still_weight').value,
+                               **{name: self.get_parameter(name).value
+                                  for name in self.TRACKER_WEIGHTS},
                                init_from_images=self.get_parameter('init_from_images').value,
                                limits_deg=limits)
         self.tracker = Tracker(self.rig, self.subject, params)
