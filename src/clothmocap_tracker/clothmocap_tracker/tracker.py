@@ -158,8 +158,8 @@ class TrackerParams:
         Strength of the stillness prior (0 = off): when :attr:`Tracker.stillness` (set per
         frame from the images by the in-frame loop, 0..1) is above 0, every registration of
         the frame is pulled toward the last tracked frame's estimate, each joint angle and
-        root axis with ``still_weight * stillness`` times the data's own curvature of that
-        parameter (the diagonal of the normal equations): the images did not change, so
+        root axis with ``still_weight * stillness`` times the evidence's own curvature of
+        that parameter (the diagonal of the normal equations): the images did not change, so
         neither did the pose.  The contract's standing start is such a phase; the MakeHuman
         walk's track left its correct start there (pelvis pitch and yaw drifting by 12 and
         29 deg, both hips flexing 12-18 deg, in the first 15 frames while the subject stood
@@ -558,8 +558,9 @@ class Tracker:
         """Return ``(H, g)`` terms of the stillness prior toward the last tracked frame.
 
         Each parameter's weight is ``still_weight * stillness`` times its diagonal entry of
-        the data's normal equations ``H`` (a prior as strong as that many times the evidence
-        the silhouettes hold on it, whatever the number of pairs or cameras).  The root's
+        the normal equations ``H`` built so far (silhouette pairs, floor and tilt terms: a
+        prior as strong as that many times the evidence held on it, whatever the number of
+        pairs or cameras).  The root's
         target increment is the rotation ``R_last R^T`` (world frame, about the centre ``c``)
         and the move of ``c`` to the last frame's centre.
 
