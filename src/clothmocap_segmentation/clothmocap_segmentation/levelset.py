@@ -1257,6 +1257,16 @@ class Segmenter:
     width, height : int
         Input image size in pixels.
     params : LevelSetParams or None
+
+    Attributes
+    ----------
+    hold_updates : bool
+        With ``params.deferred_update``: keep a frame's update until :meth:`release_update`
+        starts it (or a method that needs the state runs it here), instead of starting it as
+        :meth:`segment` returns.  A caller that segments several cameras one after the other
+        in one process (the tracker's refinement workers) releases the updates once its
+        segmentations are done, so that they do not compete with those for the GIL and the
+        cores; the results are the same.
     """
 
     def __init__(self, width, height, params=None):
@@ -1278,6 +1288,8 @@ class Segmenter:
         #: Time of the last state update (:meth:`_update_state`) in milliseconds.
         self.last_update_ms = 0.0
         self._pending = None
+        self._held = None
+        self.hold_updates = False
         self._executor = None
         self._executor_niceness = None
         self.reset()
@@ -1290,6 +1302,33 @@ class Segmenter:
         pending, self._pending = self._pending, None
         if pending is not None:
             pending.result()
+        held, self._held = self._held, None
+        if held is not None:
+            self._update_state(*held)
+
+    def release_update(self):
+        """Start the held update of the last frame on the worker thread (see ``hold_updates``).
+
+        Returns whether there was one.
+        """
+        held, self._held = self._held, None
+        if held is None:
+            return False
+        self._submit_update(held)
+        return True
+
+    def _submit_update(self, update):
+        """Run ``_update_state(*update)`` on the (niced) worker thread."""
+        p = update[-1]
+        if self._executor is not None and self._executor_niceness != p.update_niceness:
+            self._executor.shutdown(wait=True)      # idle: wait() ran before
+            self._executor = None
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix='levelset-update',
+                                                initializer=lower_thread_priority,
+                                                initargs=(p.update_niceness,))
+            self._executor_niceness = p.update_niceness
+        self._pending = self._executor.submit(self._update_state, *update)
 
     def reset(self):
         """Forget the warm-start state (``Phi`` and histograms); keep the background model."""
@@ -1630,16 +1669,10 @@ class Segmenter:
 
         self.last_faulted = faulted
         update = (phi_out, work_f, phi0, gain, faulted, hist_fg, hist_bg, p)
-        if p.deferred_update:
-            if self._executor is not None and self._executor_niceness != p.update_niceness:
-                self._executor.shutdown(wait=True)      # idle: wait() ran at the start
-                self._executor = None
-            if self._executor is None:
-                self._executor = ThreadPoolExecutor(1, thread_name_prefix='levelset-update',
-                                                    initializer=lower_thread_priority,
-                                                    initargs=(p.update_niceness,))
-                self._executor_niceness = p.update_niceness
-            self._pending = self._executor.submit(self._update_state, *update)
+        if p.deferred_update and self.hold_updates:
+            self._held = update
+        elif p.deferred_update:
+            self._submit_update(update)
         else:
             self._update_state(*update)
         t_end = time.perf_counter()

@@ -275,6 +275,26 @@ def test_deferred_state_update_gives_the_same_masks():
     assert later.background.known.any() and later.frames == now.frames == len(frames)
 
 
+def test_held_updates_give_the_same_masks_and_start_only_when_released():
+    """``hold_updates``: the update waits for release_update() (or the next call runs it)."""
+    frames, _, priors = syn.sequence(n_frames=10, standing=3, seed=7)
+    now = ls.Segmenter(640, 480, ls.LevelSetParams(deferred_update=False))
+    held = ls.Segmenter(640, 480)
+    held.hold_updates = True
+    for i, (f, p) in enumerate(zip(frames, priors)):
+        a, b = now.segment(f, p), held.segment(f, p)
+        assert np.array_equal(a, b), f'frame {i}'
+        assert held._pending is None and held._held is not None     # not started
+        if i % 2:       # released: runs on the worker thread; else the next call runs it
+            assert held.release_update() and held._pending is not None
+            assert not held.release_update()
+    held.wait()
+    assert held._held is None and held._pending is None
+    assert np.array_equal(now.phi, held.phi)
+    assert np.array_equal(now.background.mean, held.background.mean)
+    assert held.frames == now.frames == len(frames)
+
+
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='per-thread nice is Linux')
 def test_deferred_update_thread_runs_at_the_given_niceness():
     """Only the update's worker thread is niced (the segmentation itself keeps its priority)."""

@@ -9,7 +9,10 @@ Speed), and the updates that run on beside the registration slow it down.  Here 
 :class:`~clothmocap_segmentation.levelset.Segmenter` lives in one of a few worker processes
 (each camera always in the same one: the segmenter's warm start and background model are its
 state), so the segmentations of a round run side by side on the cores and their updates
-never take the tracker's GIL.
+never take the tracker's GIL.  A worker holds its segmenters' deferred updates
+(``Segmenter.hold_updates``) until it has answered every request waiting for it, so that a
+round's second segmentation in a worker does not share that worker's GIL and core with the
+first one's update; the updates then run beside the tracker's next registration.
 
 The images, shape priors and silhouettes pass through one shared memory file per worker
 (``memfd``: anonymous, freed with the last process that maps it); the pipe carries only small
@@ -322,9 +325,14 @@ def serve(conn, buf):
         raise RuntimeError(f'segprocs worker: expected init, got {kind!r}')
     slots = _Slots(buf, cameras)
     segs = {name: Segmenter(w, h, params) for name, w, h in cameras}
+    for seg in segs.values():
+        seg.hold_updates = True     # started once this worker's requests are answered
     cache = {}
     while True:
         try:
+            if not conn.poll():
+                for seg in segs.values():
+                    seg.release_update()
             msg = conn.recv()
         except (EOFError, OSError):
             return
