@@ -48,16 +48,24 @@ def walking(tmp_path_factory):
 
 
 def _tracker_pid(run_pid):
-    """Return the pid of the tracker node among the children of the run."""
-    for pid in subprocess.run(['pgrep', '-P', str(run_pid)], capture_output=True,
-                              text=True).stdout.split():
-        try:
-            with open(f'/proc/{pid}/cmdline', 'rb') as f:
-                argv = f.read().split(b'\0')
-        except FileNotFoundError:
-            continue
-        if b'clothmocap_tracker.node' in argv:
-            return int(pid)
+    """Return the pid of the tracker node among the descendants of the run.
+
+    (It is a child of the run's fork server, not of the run itself.)
+    """
+    todo = [run_pid]
+    while todo:
+        for pid in subprocess.run(['pgrep', '-P', str(todo.pop())], capture_output=True,
+                                  text=True).stdout.split():
+            todo.append(int(pid))
+            try:
+                with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                    argv = f.read().split(b'\0')
+                with open(f'/proc/{pid}/comm', 'rb') as f:
+                    name = f.read().strip()
+            except FileNotFoundError:
+                continue
+            if b'clothmocap_tracker.node' in argv or name == b'tracker':
+                return int(pid)
     return None
 
 

@@ -33,8 +33,11 @@ def _child_setup():
 class Child:
     """One running child process (see :class:`ProcessGroup`)."""
 
-    def __init__(self, name, argv, env, log_path, events_queue=None, cwd=None):
+    def __init__(self, name, argv, env, log_path, events_queue=None, cwd=None, launcher=None,
+                 title=None):
         self.name = name
+        self.launcher = launcher
+        self.title = title or name
         self.argv = list(argv)
         self.env = env
         self.log_path = log_path
@@ -53,9 +56,13 @@ class Child:
         stamp = time.strftime('%H:%M:%S') + f'.{int(time.time() * 1000) % 1000:03d}'
         self._log.write(f'# {stamp} start: {" ".join(self.argv)}\n'.encode())
         stdout = subprocess.PIPE if self.events_queue is not None else self._log
-        self.proc = subprocess.Popen(
-            self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL, stdout=stdout,
-            stderr=self._log, process_group=0, preexec_fn=_child_setup)
+        if self.launcher is not None:
+            self.proc = self.launcher.spawn(self.argv, self.log_path, self.env, self.cwd,
+                                            title=self.title)
+        else:
+            self.proc = subprocess.Popen(
+                self.argv, env=self.env, cwd=self.cwd, stdin=subprocess.DEVNULL,
+                stdout=stdout, stderr=self._log, process_group=0, preexec_fn=_child_setup)
         self.started = time.monotonic()
         if self.events_queue is not None:
             self._reader = threading.Thread(target=self._read_events, daemon=True,
@@ -122,9 +129,14 @@ class ProcessGroup:
         Where ``<name>.log`` files go (created).
     env : dict
         Environment of every child.
+    cwd : str or None
+    forkserver : clothmocap_bringup.forkserver.ForkServer or None
+        Children started as ``python -m M`` with ``M`` in ``fork_modules`` (without events)
+        are forked from it; :meth:`close` ends it.
+    fork_modules : sequence of str
     """
 
-    def __init__(self, log_dir, env, cwd=None):
+    def __init__(self, log_dir, env, cwd=None, forkserver=None, fork_modules=()):
         os.makedirs(log_dir, exist_ok=True)
         self.log_dir = log_dir
         self.env = env
@@ -132,13 +144,26 @@ class ProcessGroup:
         self.children = {}
         self.events = queue.Queue()
         self.exit_after = {}
+        self.fork_modules = set(fork_modules)
+        self.forkserver = forkserver
 
-    def start(self, name, argv, events=False):
-        """Start a child called ``name``; return its :class:`Child`."""
+    def _launcher(self, argv, events):
+        """The fork server if ``argv`` is one of its modules' command lines, else None."""
+        if (self.forkserver is None or events or len(argv) < 3 or argv[1] != '-m'
+                or argv[2] not in self.fork_modules):
+            return None
+        return self.forkserver
+
+    def start(self, name, argv, events=False, title=None):
+        """Start a child called ``name``; return its :class:`Child`.
+
+        ``title``: the process name of a forked child (default ``name``; 15 bytes are kept).
+        """
         if name in self.children:
             raise ValueError(f'child {name} already started')
         child = Child(name, argv, self.env, os.path.join(self.log_dir, f'{name}.log'),
-                      self.events if events else None, cwd=self.cwd)
+                      self.events if events else None, cwd=self.cwd,
+                      launcher=self._launcher(argv, events), title=title)
         self.children[name] = child
         return child
 
@@ -193,3 +218,8 @@ class ProcessGroup:
     def stop_all(self, timeout=5.0):
         """Stop every child (SIGINT, then SIGKILL after ``timeout``)."""
         return self.stop(list(self.children), timeout=timeout)
+
+    def close(self):
+        """End the fork server, if any (after the children it forked have been stopped)."""
+        if self.forkserver is not None:
+            self.forkserver.close()

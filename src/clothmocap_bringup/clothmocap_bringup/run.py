@@ -44,6 +44,14 @@ EXIT_CONTRACT = 2
 #: How often a crashed node is restarted before the run gives up on it.
 MAX_RESTARTS = 3
 
+#: What the fork server loads before it forks the nodes (:mod:`.forkserver`): the pure
+#: cores and their compiled kernels (numba's CPU target initialized once for all nodes).
+FORK_PRELOAD = ('clothmocap_segmentation.levelset:warm_up',
+                'clothmocap_tracker.correspondences:warm_up', 'clothmocap_tracker.inframe',
+                'clothmocap_core.sequence')
+#: The node modules it forks (``python -m M``); the player and recorder start as before.
+FORK_MODULES = ('clothmocap_segmentation.node', 'clothmocap_tracker.node')
+
 
 class RunError(Exception):
     """A failure of the graph (not of the input): one line, exit status 1."""
@@ -230,12 +238,17 @@ class Run:
         Write the report after the run.
     node_commands : dict, optional
         Replace the node command lines (name -> argv); for tests with stand-in nodes.
+    fork_server : bool
+        Fork the segmentation nodes and the tracker from a process that has imported their
+        cores and loaded their compiled kernels (:mod:`.forkserver`, ``FORK_PRELOAD``)
+        instead of starting each as a fresh interpreter; the same command lines, the same
+        results.  Not with ``node_commands``.
     """
 
     def __init__(self, seq, out, realtime=False, domain_id=None, frame_timeout=15.0,
                  camera_timeout=1.0, startup_timeout=90.0, overwrite=False, report=True,
                  profile='shm', tracker_params=(), seg_params=(), node_commands=None,
-                 progress_every=10, quiet=False, repeat=1):
+                 progress_every=10, quiet=False, repeat=1, fork_server=True):
         self.seq = os.path.abspath(seq)
         self.out = out
         self.realtime = realtime
@@ -254,17 +267,33 @@ class Run:
         self.progress_every = progress_every
         self.quiet = quiet
         self.repeat = max(int(repeat), 1)
+        self.fork_server = bool(fork_server) and node_commands is None
+        self.forkserver = None
         self.stop_signal = None
         self.summary = {}
 
     # -- pre-flight ----------------------------------------------------------------------
 
     def preflight(self):
-        """Validate everything before any node starts; raise ContractError."""
+        """Validate everything before any node starts; raise ContractError.
+
+        The fork server (``fork_server``) starts once the output directory is accepted and
+        loads the nodes' modules while the bag is read (its two halves on the two cores);
+        it forks nothing before the pre-flight has passed.
+        """
         from clothmocap_core.sequence import load_sequence
         self.out = check_out_dir(self.out, self.overwrite, self.seq)
+        if self.fork_server and self.forkserver is None:
+            self.forkserver = self._start_forkserver()
         self.sequence = load_sequence(self.seq)
         return self.sequence
+
+    def _start_forkserver(self):
+        """Start the fork server; its log goes to ``logs/`` once the graph starts."""
+        from .forkserver import ForkServer
+        env = dict(os.environ, PYTHONUNBUFFERED='1')
+        env.setdefault('OPENBLAS_NUM_THREADS', '1')
+        return ForkServer(list(FORK_PRELOAD), env, None)
 
     # -- the graph -----------------------------------------------------------------------
 
@@ -288,7 +317,12 @@ class Run:
             except ContractError as e:
                 print(str(e), file=sys.stderr)
                 return EXIT_CONTRACT
+            finally:
+                if self.forkserver is not None and 'preflight_s' not in self.summary:
+                    self.forkserver.close()     # the pre-flight failed or was interrupted
             if self.stop_signal:
+                if self.forkserver is not None:
+                    self.forkserver.close()
                 return 128 + self.stop_signal
             try:
                 status = self._run_graph()
@@ -329,7 +363,9 @@ class Run:
         env['RCUTILS_COLORIZED_OUTPUT'] = '0'
         logs = os.path.join(self.out, 'logs')
         out_bag = os.path.join(self.out, 'bag')
-        group = ProcessGroup(logs, env)
+        group = ProcessGroup(logs, env, forkserver=self.forkserver, fork_modules=FORK_MODULES)
+        if self.forkserver is not None:
+            self.forkserver.log_to(os.path.join(logs, 'forkserver.log'))
         period = seq.bag.frame_period_ns / 1e9
         nodes = self.custom_nodes or node_commands(
             self.seq, cameras, self.camera_timeout, period, self.tracker_params,
@@ -348,7 +384,7 @@ class Run:
         try:
             # The tracker takes longest to come up: it goes first.
             for name in sorted(nodes, key=lambda n: n != 'tracker'):
-                group.start(name, nodes[name])
+                group.start(name, nodes[name], title=name.replace('segmentation_', 'seg_'))
             group.start('recorder', recorder_command(out_bag, cameras, n_frames), events=True)
             group.start('player', player_command(
                 self.seq, cameras, self.realtime, self.frame_timeout, self.startup_timeout,
@@ -358,6 +394,7 @@ class Run:
             progress.close()
             t_stop = time.monotonic()
             self._shutdown(group)
+            group.close()
             s['shutdown_s'] = time.monotonic() - t_stop
             s['wall_s'] = time.monotonic() - t_start
         return status
@@ -636,6 +673,9 @@ def add_arguments(subparsers):
     p.add_argument('--repeat', type=int, default=1, metavar='N',
                    help='play the bag N times, stamps shifted (load tests; no report)')
     p.add_argument('--no-report', action='store_true', help='skip the report')
+    p.add_argument('--no-fork-server', action='store_true',
+                   help='start each node as a fresh interpreter instead of forking it from '
+                        'a process that has loaded the nodes\' modules and kernels')
     p.set_defaults(func=cmd_run)
     return p
 
@@ -647,5 +687,5 @@ def cmd_run(args):
               startup_timeout=args.startup_timeout, overwrite=args.overwrite,
               report=not args.no_report and args.repeat == 1, profile=args.dds_profile,
               tracker_params=args.tracker_param, seg_params=args.seg_param,
-              repeat=args.repeat)
+              repeat=args.repeat, fork_server=not args.no_fork_server)
     return run.execute()

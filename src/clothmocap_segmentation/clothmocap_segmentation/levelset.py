@@ -817,6 +817,25 @@ def _warm_up():
         _WARM.append(True)
 
 
+def warm_up():
+    """Load every compiled kernel a segmentation uses, in this thread, starting no other.
+
+    A small synthetic image (a disc on noise) segmented six times, with and without a
+    prior, with the state updates inline (``deferred_update`` off).  For a process that
+    forks the segmentation nodes afterwards (``clothmocap run``'s fork server,
+    ``clothmocap_bringup.forkserver``): they then load nothing from numba's cache.
+    """
+    h, w = 64, 80
+    image = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    yy, xx = np.mgrid[:h, :w]
+    disc = (yy - h // 2) ** 2 + (xx - w // 2) ** 2 < (h // 4) ** 2
+    image[disc] = (200, 40, 40)
+    prior = np.where(disc, np.uint8(255), np.uint8(0))
+    seg = Segmenter(w, h, LevelSetParams(deferred_update=False))
+    for k in range(6):
+        seg.segment(image, prior if k % 2 else None)
+
+
 def evolve_step_fast(phi, llr, phi0, params):
     """Return :func:`evolve_step` computed by a fused compiled loop (numba), if available.
 
