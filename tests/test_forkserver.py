@@ -3,10 +3,10 @@ The fork server ``clothmocap run`` starts the nodes from (clothmocap_bringup.for
 
 A probe module stands in for a node: the forked child must run its ``main()`` with the
 request's arguments and environment, in a process group of its own, with stdout and stderr in
-its log, the name it was given and the preload already done in the server; exit statuses (a
-return value, a SystemExit, an exception, a signal) must come back as ``subprocess.Popen``
-gives them; and a server that cannot serve (its preload raises, or leaves a thread running)
-must not lose a child: those start by ``Popen`` with the same command line.
+its log, the name it was given, its own random seed and the preload already done in the
+server; exit statuses (a return value, a SystemExit, an exception, a signal) must come back as
+``subprocess.Popen`` gives them; and a server that cannot serve (its preload raises, or leaves
+a thread running) must not lose a child: those start by ``Popen`` with the same command line.
 """
 
 import os
@@ -26,12 +26,15 @@ PROBE = textwrap.dedent('''
     import threading
     import time
 
+    import numpy as np
+
     PRELOADED_BY = None
 
 
     def preload():
         global PRELOADED_BY
         PRELOADED_BY = os.getpid()
+        np.random.random()      # numpy's global generator exists (and is seeded) in the server
 
 
     def broken():
@@ -47,7 +50,8 @@ PROBE = textwrap.dedent('''
         print(f'probe {what} pid={os.getpid()} pgid={os.getpgid(0)} '
               f'preloaded={PRELOADED_BY is not None and PRELOADED_BY != os.getpid()} '
               f'env={os.environ.get("PROBE_VALUE")} '
-              f'name={open("/proc/self/comm").read().strip()}', flush=True)
+              f'name={open("/proc/self/comm").read().strip()} rnd={np.random.random()}',
+              flush=True)
         print('on stderr', file=sys.stderr, flush=True)
         if what == 'sleep':
             time.sleep(60)
@@ -101,6 +105,8 @@ def test_forked_child_runs_main_with_its_status_log_and_group(probe_env, tmp_pat
             'name=probe_returns_3' in text)
     assert 'on stderr' in text
     assert 'ValueError: probe failed' in _log(tmp_path / 'c.log')
+    rnd = [_log(tmp_path / f'{n}.log').split('rnd=')[1].split()[0] for n in 'abc']
+    assert len(set(rnd)) == 3     # numpy's global generator seeded afresh in each child
     assert pid != os.getpid() and returns.poll() == 3
 
 

@@ -71,6 +71,15 @@ def _set_name(name):
         pass
 
 
+def _reseed():
+    """Seed numpy's inherited global generator afresh, as a fresh interpreter would.
+
+    (Python's ``random`` reseeds itself after a fork.)
+    """
+    if 'numpy' in sys.modules:
+        sys.modules['numpy'].random.seed()
+
+
 def _run_child(request, fds):
     """In the forked child: become the node ``request['argv']`` describes; never return."""
     status = 1
@@ -80,9 +89,11 @@ def _run_child(request, fds):
             os._exit(1)
         if request.get('title'):
             _set_name(request['title'])
-        for s in (signal.SIGTERM, signal.SIGCHLD, signal.SIGPIPE):
+        # As a fresh interpreter has them (SIGPIPE stays ignored, as Python sets it).
+        for s in (signal.SIGTERM, signal.SIGCHLD):
             signal.signal(s, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        _reseed()
         log = os.open(request['log'], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
