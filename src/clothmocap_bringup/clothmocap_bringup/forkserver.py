@@ -422,7 +422,7 @@ class ForkServer:
             return child
 
     def fail(self, why):
-        """Give up on the server: start every pending child by ``Popen``; caller holds cond."""
+        """Give up on the server: its pending children start by ``Popen``; caller holds cond."""
         if self.failed is None:
             self.failed = why
             if self.proc.poll() is None:
