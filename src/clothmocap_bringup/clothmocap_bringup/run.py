@@ -3,9 +3,10 @@
 
 Order of events:
 
-1. pre-flight (before any process starts): the output directory, rig.yaml, subject.yaml and
-   the bag's structure (:func:`clothmocap_core.sequence.load_sequence`); a problem is one line
-   on stderr and exit status 2;
+1. pre-flight (before any node starts; the fork server loads beside it): the output
+   directory, rig.yaml, subject.yaml and the bag's structure
+   (:func:`clothmocap_core.sequence.load_sequence`); a problem is one line on stderr and exit
+   status 2;
 2. the graph, each part a process of its own in a fresh ROS domain: a segmentation node per
    camera (namespace ``/camK``), the tracker, the recorder (``<dir>/bag``, every output topic)
    and the player, which plays only the camera topics once every node is discovered;
