@@ -41,18 +41,15 @@ import threading
 import time
 import traceback
 
-_PR_SET_PDEATHSIG = 1
+from .processes import _child_setup
+
 _PR_SET_NAME = 15
 
 
 def _die_with_parent():
     """Get SIGTERM when the parent process ends (Linux); return False if it already has."""
     parent = os.getppid()
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
+    _child_setup()
     return os.getppid() == parent
 
 
@@ -80,7 +77,7 @@ def _reseed():
         sys.modules['numpy'].random.seed()
 
 
-def _run_child(request, fds):
+def _run_child(request):
     """In the forked child: become the node ``request['argv']`` describes; never return."""
     status = 1
     try:
@@ -96,12 +93,11 @@ def _run_child(request, fds):
         _reseed()
         log = os.open(request['log'], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         null = os.open(os.devnull, os.O_RDONLY)
-        os.dup2(null, 0)
-        os.dup2(log, 1)
+        os.dup2(null, 0)     # over the requests' pipe
+        os.dup2(log, 1)      # over the events' pipe
         os.dup2(log, 2)
-        for fd in set(fds) | {log, null}:
-            if fd > 2:
-                os.close(fd)
+        os.close(log)
+        os.close(null)
         if request.get('env') is not None:
             os.environ.clear()
             os.environ.update(request['env'])
@@ -130,7 +126,7 @@ def _run_child(request, fds):
         os._exit(status)
 
 
-def _start(request, fds):
+def _start(request):
     """Fork the child of ``request``; return its pid."""
     argv = request.get('argv') or []
     if len(argv) < 3 or argv[1] != '-m':
@@ -139,7 +135,7 @@ def _start(request, fds):
     sys.stderr.flush()
     pid = os.fork()
     if pid == 0:
-        _run_child(request, fds)
+        _run_child(request)
     try:
         os.setpgid(pid, pid)   # also here, so that the pgid holds before "started" is sent
     except OSError:
@@ -196,7 +192,7 @@ def serve(preload, inp=0):
                     line, buf = buf.split(b'\n', 1)
                     try:
                         request = json.loads(line)
-                        pid = _start(request, (inp, 1))
+                        pid = _start(request)
                     except Exception as e:   # a bad request or fork failure: say so, go on
                         _emit({'event': 'error', 'id': _request_id(line),
                                'message': f'{type(e).__name__}: {e}'})
@@ -309,7 +305,6 @@ class ForkedProcess:
         Called in the orchestrator's thread that asks, never in the server's reader thread:
         ``PR_SET_PDEATHSIG`` fires when the *thread* that started a child ends.
         """
-        from .processes import _child_setup
         log = open(self.log_path, 'ab', buffering=0)
         try:
             self._popen = subprocess.Popen(
@@ -369,7 +364,6 @@ class ForkServer:
     """
 
     def __init__(self, preload, env, log_path, cwd=None, timeout=60.0):
-        from .processes import _child_setup
         self.timeout = float(timeout)
         self.cond = threading.Condition()
         self.pending = {}       # request id -> ForkedProcess not started yet

@@ -54,6 +54,20 @@ FORK_PRELOAD = ('clothmocap_segmentation.levelset:warm_up',
 FORK_MODULES = ('clothmocap_segmentation.node', 'clothmocap_tracker.node')
 
 
+def _process_env(base):
+    """Return ``base`` (a mapping) with what every process of the graph needs.
+
+    Unbuffered output (the logs and events are read as they come), and one OpenBLAS thread
+    unless set: numpy's OpenBLAS starts a thread per core when it is imported, 0.2 s of CPU
+    per node process while seven processes start on two cores, and threads the fork server
+    would refuse to fork from.  The nodes' matrices are small (the tracker's estimates are
+    bit-identical with one thread, and no slower).
+    """
+    env = dict(base, PYTHONUNBUFFERED='1')
+    env.setdefault('OPENBLAS_NUM_THREADS', '1')
+    return env
+
+
 class RunError(Exception):
     """A failure of the graph (not of the input): one line, exit status 1."""
 
@@ -292,9 +306,7 @@ class Run:
     def _start_forkserver(self):
         """Start the fork server; its log goes to ``logs/`` once the graph starts."""
         from .forkserver import ForkServer
-        env = dict(os.environ, PYTHONUNBUFFERED='1')
-        env.setdefault('OPENBLAS_NUM_THREADS', '1')
-        return ForkServer(list(FORK_PRELOAD), env, None)
+        return ForkServer(list(FORK_PRELOAD), _process_env(os.environ), None)
 
     # -- the graph -----------------------------------------------------------------------
 
@@ -353,14 +365,9 @@ class Run:
         domain = self.domain_id if self.domain_id is not None else free_domain_id()
         # The UDP-only profile with LOCALHOST discovery lost best-effort images on this
         # machine (see tests/test_graph_multihost.py); with it, discover on the subnet.
-        env = dict(os.environ, **ros_env(
+        env = _process_env(dict(os.environ, **ros_env(
             domain, profile=self.profile,
-            discovery_range='SUBNET' if self.profile == 'udp' else 'LOCALHOST'))
-        env['PYTHONUNBUFFERED'] = '1'
-        # numpy's OpenBLAS starts a thread per core when it is imported: 0.2 s of CPU per
-        # node process while seven processes start on two cores.  The nodes' matrices are
-        # small (the tracker's estimates are bit-identical with one thread, and no slower).
-        env.setdefault('OPENBLAS_NUM_THREADS', '1')
+            discovery_range='SUBNET' if self.profile == 'udp' else 'LOCALHOST')))
         env['RCUTILS_COLORIZED_OUTPUT'] = '0'
         logs = os.path.join(self.out, 'logs')
         out_bag = os.path.join(self.out, 'bag')
