@@ -878,7 +878,7 @@ def resize_mask(mask, size):
 
 def _observe_modes_py(image, inv_gain, outside, inside, colour, var, count, evidence, known,
                       mean, var_out, match2, rate_cap, sigma_min2, n_stable, n_outside,
-                      outside_gain, decay):
+                      outside_gain, decay, modes):
     """Fused per-pixel update of the stable-colour modes (see :meth:`BackgroundModel.observe`).
 
     For each pixel: the observation ``image * inv_gain`` joins the nearest mode within
@@ -894,6 +894,11 @@ def _observe_modes_py(image, inv_gain, outside, inside, colour, var, count, evid
     loop took 8.3-8.9 ms per 640x480 frame, in float32 5.6 ms (skirt_walking cam2); the
     nearest mode is found by comparing ``dd_k * den_best < dd_best * den_k`` instead of
     dividing.
+
+    ``modes`` is a tuple of ``n_modes`` (the last axis of ``count``) zeros: its length is part
+    of its numba type, so the loop is compiled for that mode count (a constant the compiler
+    unrolls, each pixel's modes in registers): 5.5-5.8 -> 4.4-4.7 ms per 640x480 frame
+    against the count read from the array's shape, the same bits.
     """
     one = np.float32(1.0)
     zero = np.float32(0.0)
@@ -901,7 +906,8 @@ def _observe_modes_py(image, inv_gain, outside, inside, colour, var, count, evid
     nine = np.float32(9.0)
     faint = np.float32(1e-3)
     fresh_var = np.float32(4.0) * sigma_min2
-    h, w, k_modes = count.shape
+    h, w = count.shape[0], count.shape[1]
+    k_modes = len(modes)
     for y in range(h):
         for x in range(w):
             o0 = image[y, x, 0] * inv_gain
@@ -1068,7 +1074,8 @@ class BackgroundModel:
                        self.mean, self.var, np.float32(self.match_sigma ** 2),
                        np.float32(30.0), np.float32(self.sigma_min ** 2),
                        np.float32(self.n_stable), np.float32(self.n_outside),
-                       np.float32(self.outside_gain), np.float32(self.decay))
+                       np.float32(self.outside_gain), np.float32(self.decay),
+                       (0,) * self.mode_count.shape[2])
 
     @property
     def any_known(self):

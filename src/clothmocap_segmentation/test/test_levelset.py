@@ -373,6 +373,31 @@ def test_online_background_from_outside_evidence_and_never_inside_the_prior():
     assert np.allclose(model.mean[:, 8:], frame[:, 8:], atol=1e-3)
 
 
+@pytest.mark.parametrize('n_modes', [1, 2, 3, 5])
+def test_modes_kernel_compiled_per_mode_count_follows_its_python_form(n_modes, monkeypatch):
+    # The kernel is specialised for the mode count (the length of a tuple argument): every
+    # count must still do what the interpreted loop does.
+    rng = np.random.default_rng(n_modes)
+    colours = rng.uniform(20, 230, (4, 3))
+    frames = [colours[rng.integers(0, 4, (10, 12))] + rng.normal(0, 2, (10, 12, 3))
+              for _ in range(25)]
+    outs = [rng.random((10, 12)) < 0.5 for _ in frames]
+    ins = [rng.random((10, 12)) < 0.2 for _ in frames]
+    models = []
+    for compiled in (True, False):
+        if not compiled:    # the interpreted loop, with the count from the arrays' shape
+            monkeypatch.setattr(ls, '_observe_modes', lambda *a: ls._observe_modes_py(
+                *a[:-1], (0,) * a[6].shape[2]))
+        model = ls.BackgroundModel(12, 10, n_modes=n_modes, n_stable=6, memory=20.0)
+        for frame, out, inside in zip(frames, outs, ins):
+            model.observe(frame.astype(np.float32), out, gain=1.1, inside=inside)
+        models.append(model)
+    a, b = models
+    assert a.known.any() and np.array_equal(a.known, b.known)
+    for name in ('mean', 'var', 'mode_colour', 'mode_var', 'mode_count', 'mode_evidence'):
+        assert np.allclose(getattr(a, name), getattr(b, name), rtol=1e-4, atol=1e-3), name
+
+
 def test_shadow_is_background_but_a_new_colour_is_not():
     rng = np.random.default_rng(7)
     plate = _textured(24, 32, 150, 20, rng)
