@@ -31,6 +31,7 @@ import numpy as np
 
 from clothmocap_core import kinematics as kin
 
+from .pose import median
 from .projection import project_model
 from .tracker import OUTCOME_DEFECT, OUTCOME_FAILED
 
@@ -420,10 +421,10 @@ class InFrameLoop:
             away = ~near[::4]           # every 4th row of the rest: enough for medians
             if area < 20 or np.count_nonzero(away) < 100:
                 continue
-            base = float(np.median(grey0[::4][away]))
-            gain = float(np.median(grey[::4][away])) / base if base > 1.0 else 1.0
+            base = float(median(grey0[::4][away]))
+            gain = float(median(grey[::4][away])) / base if base > 1.0 else 1.0
             diff = np.abs(grey - np.float32(gain) * grey0)
-            level = max(self.still_level, 5.0 * float(np.median(diff[::4][away])) / 0.6745)
+            level = max(self.still_level, 5.0 * float(median(diff[::4][away])) / 0.6745)
             frac = np.count_nonzero(diff[near] > level) / area
             worst = frac if worst is None else max(worst, frac)
         if worst is None:
@@ -548,7 +549,7 @@ class InFrameLoop:
         models = self._model_masks(res.M_root, res.theta, res.cloth, maps)
         u = self.unexplained_fraction(models, maps)
         history = list(self.unexplained)
-        usual = float(np.median(history)) if history else u
+        usual = float(median(history)) if history else u
         if len(history) < 3 or u <= max(self.leg_floor, self.leg_trigger * usual):
             self.unexplained.append(u)
             return None

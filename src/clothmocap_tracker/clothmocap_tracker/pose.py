@@ -323,6 +323,41 @@ def upright_terms(M_root, weight, up=(0.0, 0.0, 1.0)):
     return H, g
 
 
+def median(values):
+    """Return ``np.median(values)`` (of the flattened array): the same value, several times faster.
+
+    ``np.median`` costs about 50 us a call whatever the size (its generic reduction and NaN
+    check); the registration takes about a hundred medians a frame (each camera's pair
+    distances in every iteration, the Huber scale), about 4 % of the tracker node's CPU.
+    Here one ``np.partition`` around the middle (and the last element, where NaNs go:
+    a NaN anywhere gives NaN, as numpy's) and numpy's arithmetic on the one or two middle
+    values: 4-14 us for 7-1,500 values.  Other dtypes than float, int and uint, and empty
+    arrays, go to ``np.median`` itself.
+
+    Parameters
+    ----------
+    values : array_like
+
+    Returns
+    -------
+    numpy scalar
+        Of ``np.median``'s dtype: the input's float type, float64 for integers.
+    """
+    a = np.asarray(values).ravel()
+    n = a.size
+    if n == 0 or a.dtype.kind not in 'fiu':
+        return np.median(a)
+    k = n // 2
+    part = np.partition(a, (k, n - 1) if n % 2 else (k - 1, k, n - 1))
+    if a.dtype.kind == 'f':
+        if np.isnan(part[-1]):
+            return part[-1]
+        return part[k] if n % 2 else (part[k - 1] + part[k]) / 2
+    if n % 2:
+        return np.float64(part[k])
+    return (np.float64(part[k - 1]) + np.float64(part[k])) / 2
+
+
 def residual(X, n, m):
     """Return the point-line residuals ``r = X x n - m``, (k, 3); ``|r|`` is the distance."""
     return _cross(np.asarray(X, dtype=np.float64), n) - m
@@ -386,7 +421,7 @@ def normal_equations(corr, M_root, theta, twists, center, params=SolveParams(), 
         w_axes, q_axes = axes
     r = residual(corr.points, corr.n, corr.m)
     dist = np.linalg.norm(r, axis=1)
-    delta = max(params.huber_scale * float(np.median(dist)) if len(dist) else 0.0,
+    delta = max(params.huber_scale * float(median(dist)) if len(dist) else 0.0,
                 params.huber_min)
     robust = np.where(dist <= delta, 1.0, delta / np.maximum(dist, 1e-12))
     wt = corr.weight * robust

@@ -471,7 +471,7 @@ class Tracker:
                 if len(part) and p.camera_sigma_px > 0:
                     # A camera that disagrees with the model everywhere (bad segmentation)
                     # counts less: Cauchy weight of its median pair distance.
-                    med = float(np.median(part.pixel_distance)) / p.scale
+                    med = float(posemod.median(part.pixel_distance)) / p.scale
                     part.weight *= 1.0 / (1.0 + (med / p.camera_sigma_px) ** 2)
                 parts.append(part)
             corr = concat(parts)
@@ -792,7 +792,7 @@ class Tracker:
             V, F, S = self.posed_model(M, th, cloth)
             ious = {ci: self._iou(project_model(cam, V, F, S, p.scale, with_contour=False),
                                   cont) for ci, (cam, cont) in contours.items()}
-            med = float(np.median(list(ious.values())))
+            med = float(posemod.median(list(ious.values())))
             if med > 2 * p.camera_outlier_iou:
                 for ci, v in ious.items():
                     if v < p.camera_outlier_iou and len(contours) - len(dropped) > 2:
@@ -898,7 +898,8 @@ class Tracker:
                 res.append(r)
         if not ious:
             return 0.0, float('inf')
-        return float(np.median(ious)), float(np.median(res)) if res else float('inf')
+        return (float(posemod.median(ious)),
+                float(posemod.median(res)) if res else float('inf'))
 
     def _recover(self, fit, quality, contours, timings):
         """Try other starting poses after a lost frame; return the best fit if it is better.

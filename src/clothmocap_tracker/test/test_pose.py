@@ -255,3 +255,19 @@ def test_tilt_prior_turns_the_root_toward_a_given_up_axis():
         dx = np.linalg.lstsq(H, g, rcond=None)[0]
         M, _ = P.apply_step(M, np.zeros(kin.N_JOINTS), dx, center)
     assert np.allclose(M[:3, 2], up, atol=1e-9)
+
+
+@pytest.mark.parametrize('dtype', [np.float64, np.float32, np.int64, np.uint8])
+def test_median_is_numpys_median(dtype):
+    rng = np.random.default_rng(3)
+    for n in [1, 2, 3, 4, 7, 8, 300, 301, 1500]:
+        for _ in range(5):
+            a = (rng.random(n) * 200).astype(dtype)
+            ours, theirs = P.median(a), np.median(a)
+            assert ours == theirs and np.asarray(ours).dtype == np.asarray(theirs).dtype, n
+    a = np.array([[3.0, 1.0], [2.0, 8.0]])              # flattened, as numpy's
+    assert P.median(a) == np.median(a) == 2.5
+    assert P.median([4, 1, 3]) == 3.0
+    with_nan = rng.random(9)
+    with_nan[2] = np.nan
+    assert np.isnan(P.median(with_nan)) and np.isnan(np.median(with_nan))
