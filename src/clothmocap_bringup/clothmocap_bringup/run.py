@@ -46,9 +46,13 @@ EXIT_CONTRACT = 2
 MAX_RESTARTS = 3
 
 #: What the fork server loads before it forks the nodes (:mod:`.forkserver`): the pure
-#: cores and their compiled kernels (numba's CPU target initialized once for all nodes).
+#: cores and their compiled kernels (numba's CPU target initialized once for all nodes), and
+#: the modules the tracker node imports only as it builds its model (``body`` brings
+#: ``scipy.ndimage``; the tracker's constructor 0.94 -> 0.71 s with them loaded).
 FORK_PRELOAD = ('clothmocap_segmentation.levelset:warm_up',
                 'clothmocap_tracker.correspondences:warm_up', 'clothmocap_tracker.inframe',
+                'clothmocap_tracker.body', 'clothmocap_tracker.draping',
+                'clothmocap_tracker.wind', 'clothmocap_tracker.segprocs',
                 'clothmocap_core.sequence')
 #: The node modules it forks (``python -m M``); the player and recorder start as before.
 FORK_MODULES = ('clothmocap_segmentation.node', 'clothmocap_tracker.node')
